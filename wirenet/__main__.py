@@ -1,0 +1,5 @@
+import sys
+
+from wirenet.cli import main
+
+sys.exit(main())
