@@ -1,0 +1,111 @@
+"""wirenet.cv against the installed cv2: same names, same parameters, same pixels."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from wirenet import cv, paper
+from wirenet.camera import CameraModel
+
+
+def _batch(seed, count, height, width):
+    rng = np.random.default_rng(seed)
+    kinds = [lambda: rng.integers(0, 256, (height, width)),
+             lambda: np.full((height, width), rng.integers(0, 256)),
+             lambda: cv2.resize(skimage.data.camera(), (width, height), interpolation=cv2.INTER_AREA),
+             lambda: (rng.random((height, width)) < 0.5) * 255]
+    return np.stack([kinds[i % len(kinds)]() for i in range(count)]).astype(np.uint8)
+
+
+def _run_both(images, wirenet_fn, cv2_fn, *, as_float, four_d):
+    src = torch.from_numpy(images)
+    if as_float:
+        src = src.float()
+    if four_d:
+        src = src[:, None]
+    out = wirenet_fn(src)
+    assert out.dtype == src.dtype and out.shape == src.shape
+    got = (out[:, 0] if four_d else out).to(torch.uint8).numpy()
+    expected = np.stack([cv2_fn(im) for im in images])
+    differing = int((got != expected).sum())
+    assert differing == 0, f"{differing} differing pixels of {expected.size}"
+
+
+_layout = dict(as_float=st.booleans(), four_d=st.booleans())
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), k=st.sampled_from([1, 3, 5, 7, 9, 11]),
+       sigma=st.sampled_from([0, 0.6, 1.3, 2.5]), **_layout)
+def test_gaussian_blur(seed, h, w, k, sigma, as_float, four_d):
+    _run_both(_batch(seed, 3, h, w), lambda s: cv.GaussianBlur(s, (k, k), sigma),
+              lambda im: cv2.GaussianBlur(im, (k, k), sigma), as_float=as_float, four_d=four_d)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40),
+       kernel=st.sampled_from([paper.SHARPEN_KERNEL, paper.EMBOSS_KERNEL, ((0.25, 0.5, 0.25),)]), **_layout)
+def test_filter2d(seed, h, w, kernel, as_float, four_d):
+    k = np.array(kernel, np.float32)
+    _run_both(_batch(seed, 3, h, w), lambda s: cv.filter2D(s, -1, k), lambda im: cv2.filter2D(im, -1, k),
+              as_float=as_float, four_d=four_d)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), t1=st.integers(0, 300),
+       t2=st.integers(0, 300), aperture=st.sampled_from([3, 5]), l2=st.booleans(), **_layout)
+def test_canny(seed, h, w, t1, t2, aperture, l2, as_float, four_d):
+    _run_both(_batch(seed, 3, h, w), lambda s: cv.Canny(s, t1, t2, aperture, l2),
+              lambda im: cv2.Canny(im, t1, t2, apertureSize=aperture, L2gradient=l2),
+              as_float=as_float, four_d=four_d)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=st.integers(0, 2**31), view=st.sampled_from(paper.VIEWS), **_layout)
+def test_undistort(seed, view, as_float, four_d):
+    camera = CameraModel.preset(paper.VIEW_CAMERA[view]).for_image(160, 120)
+    _run_both(_batch(seed, 2, 120, 160), lambda s: cv.undistort(s, camera.K, camera.dist_coeffs),
+              lambda im: cv2.undistort(im, camera.K, camera.dist_coeffs), as_float=as_float, four_d=four_d)
+
+
+def test_undistort_with_new_camera_matrix_and_short_coefficients():
+    images = _batch(3, 2, 90, 120)
+    K = np.array([[100.0, 0, 60], [0, 100, 45], [0, 0, 1]])
+    for D in ([-0.3, 0.1, 0.001, -0.002], [-0.3, 0.1, 0.001, -0.002, 0.05]):
+        new_k = K.copy()
+        new_k[0, 0] = new_k[1, 1] = 80.0
+        _run_both(images, lambda s: cv.undistort(s, K, np.array(D), new_k),
+                  lambda im: cv2.undistort(im, K, np.array(D), None, new_k), as_float=False, four_d=False)
+
+
+@settings(max_examples=20, deadline=None)
+@given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), threshold=st.integers(0, 15),
+       rho=st.sampled_from([1.0, 2.0]), theta=st.sampled_from([math.pi / 180, 0.05]))
+def test_hough_lines(seed, h, w, threshold, rho, theta):
+    images = (_batch(seed, 2, h, w) > 200).astype(np.uint8) * 255
+    src = torch.from_numpy(images)
+    for i, (with_acc, plain) in enumerate(zip(cv.HoughLinesWithAccumulator(src, rho, theta, threshold),
+                                              cv.HoughLines(src, rho, theta, threshold))):
+        ref = cv2.HoughLinesWithAccumulator(images[i], rho, theta, threshold)
+        ref = np.zeros((0, 3), np.float32) if ref is None else ref.reshape(-1, 3)
+        np.testing.assert_array_equal(with_acc.numpy(), ref)
+        np.testing.assert_array_equal(plain.numpy(), ref[:, :2])
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="8-bit values"):
+        cv.GaussianBlur(torch.full((1, 4, 4), 300.0), (3, 3), 0)
+    with pytest.raises(ValueError, match="shape"):
+        cv.Canny(torch.zeros(4, 4, dtype=torch.uint8), 1, 2)
+    with pytest.raises(ValueError, match="ddepth"):
+        cv.filter2D(torch.zeros(1, 4, 4, dtype=torch.uint8), cv2.CV_32F, np.ones((3, 3)))
+    with pytest.raises(ValueError, match="no skew"):
+        cv.undistort(torch.zeros(1, 4, 4, dtype=torch.uint8), [[1, 0.5, 0], [0, 1, 0], [0, 0, 1]], [0, 0, 0, 0])
+    with pytest.raises(ValueError, match="srn and stn"):
+        cv.HoughLines(torch.zeros(1, 4, 4, dtype=torch.uint8), 1, 0.1, 1, srn=2, stn=2)
