@@ -33,17 +33,19 @@ def _positive_int(text: str) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from wirenet.detect import DEFAULT_PRESET, PRESETS
+    from wirenet.detect import DEFAULT_PRESET, ENGINES, PRESETS
 
     parser = argparse.ArgumentParser(prog="wirenet", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
-    demo = sub.add_parser("demo", help="build a small synthetic twin, run the paper's four methods, print Table IX")
+    demo = sub.add_parser("demo", help="build a small synthetic twin, run the paper's four methods and wirenet's "
+                                       "detector, print Table IX")
     demo.add_argument("--dir", type=Path, help="where to build the twin and write results (default: a temporary folder)")
     demo.add_argument("--scale", type=_positive_float, default=0.5, help="resolution relative to 4000x3000 (default 0.5)")
     demo.add_argument("--per-cell", type=_positive_int, default=2, help="images per session and view (default 2)")
     demo.add_argument("--seed", type=int, default=2026)
-    demo.add_argument("--methods", nargs="+", choices=PRESETS, default=list(PRESETS))
+    demo.add_argument("--methods", nargs="+", choices=PRESETS, default=list(PRESETS),
+                      help="presets to run: the paper's on the opencv engine, wirenet's on torch (default: all)")
     demo.add_argument("--no-progress", action="store_true")
 
     synth = sub.add_parser("synth", help="render a synthetic twin of the paper's dataset with labels")
@@ -62,9 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"detector preset (default: {DEFAULT_PRESET})")
     detect.add_argument("--view", choices=paper.VIEWS,
                         help="use this view's paper parameters for every file (default: from the folder, else RtoR)")
-    detect.add_argument("--engine", choices=("opencv",), default="opencv", help="the engine (default: opencv)")
+    detect.add_argument("--engine", choices=ENGINES, default="torch",
+                        help="torch (batched, CPU or CUDA) or opencv (the paper's pipeline, image by image); "
+                             "default torch")
+    detect.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
-    detect.add_argument("--batch-size", type=_positive_int, default=16, help="rows made durable per batch")
+    detect.add_argument("--batch-size", type=_positive_int, default=8,
+                        help="images per engine call; their rows are made durable together (default 8)")
     detect.add_argument("--no-progress", action="store_true")
 
     evaluate = sub.add_parser("evaluate", help="detection rate and error per view x session x method")
@@ -113,9 +119,9 @@ def _detect(args, parser) -> int:
         return _fail(parser, str(exc))
     start = time.perf_counter()
     try:
-        summary = run_detect(args.paths, out=args.out, preset=args.preset, camera=camera, view=args.view,
-                             batch_size=args.batch_size, progress=not args.no_progress,
-                             log=lambda m: print(m, file=sys.stderr))
+        summary = run_detect(args.paths, out=args.out, preset=args.preset, engine=args.engine, device=args.device,
+                             camera=camera, view=args.view, batch_size=args.batch_size,
+                             progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr))
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start
@@ -173,12 +179,14 @@ def _demo(args, parser) -> int:
         for method in args.methods:
             out = root / f"results-{method}.csv"
             start = time.perf_counter()
-            summary = run_detect([twin], out=out, preset=method, progress=progress)
+            engine = "torch" if method == "wirenet" else "opencv"
+            summary = run_detect([twin], out=out, preset=method, engine=engine, progress=progress)
             print(f"{method}: {summary.files + summary.skipped} images in {time.perf_counter() - start:.1f} s -> {out}")
             pairs += metrics.match_labels(metrics.load_results(out), labels, labels_root=twin)
         table = metrics.table_ix_markdown(metrics.score_cells(pairs))
         print()
-        print(f"The paper's methods on a {args.per_cell}-per-cell twin at {args.scale:g} x 4000x3000 (seed {args.seed}):")
+        print(f"The paper's methods (OpenCV) and wirenet's detector (torch) on a {args.per_cell}-per-cell twin "
+              f"at {args.scale:g} x 4000x3000 (seed {args.seed}):")
         print()
         print(table)
         (root / "table.md").write_text(table, encoding="utf-8")

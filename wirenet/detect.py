@@ -2,7 +2,8 @@
 
 Per file: decode to grey, pick the view (``--view``, else the ``LtoL``/``LtoR``/``RtoL``/``RtoR``
 folder it lies in, else the paper's RtoR values), pick the camera (``--camera``, else the view's
-camera from the paper), match the camera to the image size (scaled or refused), detect, write a row.
+camera from the paper), match the camera to the image size (scaled or refused). Consecutive files
+of one size, view and camera form a batch for the engine; its rows are made durable together.
 A file that cannot be used gets a row with ``error`` set; the run goes on.
 """
 
@@ -12,6 +13,7 @@ import os
 from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
+import numpy as np
 from tqdm.auto import tqdm
 
 from wirenet import paper, reference
@@ -20,14 +22,18 @@ from wirenet.data import IMAGE_EXTENSIONS, DataError, ImageError, infer_view, it
 from wirenet.detection import Detection
 from wirenet.results import ResultsFile, format_row
 
-__all__ = ["PRESETS", "DEFAULT_PRESET", "DEFAULT_VIEW", "RunSummary", "run_detect", "opencv_detector"]
+__all__ = ["PRESETS", "ENGINES", "DEFAULT_PRESET", "DEFAULT_VIEW", "RunSummary", "Engine", "make_engine",
+           "run_detect"]
 
-#: Presets of the OpenCV reference engine: the paper's four methods.
-PRESETS: tuple[str, ...] = paper.METHODS
-#: The most accurate of the reference presets on the twin (see the README's table).
-DEFAULT_PRESET = "fch"
+#: ``wirenet`` is the project's own detector (:mod:`wirenet.plumb`); the others are the paper's.
+PRESETS: tuple[str, ...] = ("wirenet",) + paper.METHODS
+ENGINES: tuple[str, ...] = ("torch", "opencv")
+DEFAULT_PRESET = "wirenet"
 #: The paper's per-view parameters used when neither ``--view`` nor the folder names a view.
 DEFAULT_VIEW = "RtoR"
+
+#: ``(images of one size, their camera, their view) -> one Detection per image``
+Engine = Callable[[list[np.ndarray], CameraModel, str], list[Detection]]
 
 
 @dataclass
@@ -39,45 +45,74 @@ class RunSummary:
     empty_folders: list[str] = field(default_factory=list)
 
 
-Detector = Callable[[object, CameraModel, str], Detection]
+def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu") -> Engine:
+    """The batched detector of ``preset`` on ``engine``.
 
-
-def opencv_detector(preset: str) -> Detector:
-    """The paper's pipeline (``wirenet.reference``) as a ``(image, camera, view) -> Detection`` callable."""
+    ``opencv`` runs :mod:`wirenet.reference` image by image (the paper's presets only);
+    ``torch`` runs the plumb-line detector (``wirenet``) or the paper's pipeline in torch
+    (:mod:`wirenet.pipeline`) on whole batches, on ``device``.
+    """
     if preset not in PRESETS:
-        raise ValueError(f"--preset {preset!r}: the opencv engine has {', '.join(PRESETS)}")
-    cache: dict[str, reference.ReferenceParams] = {}
+        raise ValueError(f"--preset {preset!r}: choose one of {', '.join(PRESETS)}")
+    if engine not in ENGINES:
+        raise ValueError(f"--engine {engine!r}: choose one of {', '.join(ENGINES)}")
+    if engine == "opencv":
+        if preset not in paper.METHODS:
+            raise ValueError(f"--engine opencv runs the paper's presets ({', '.join(paper.METHODS)}); "
+                             f"{preset!r} needs --engine torch")
+        cache: dict[str, reference.ReferenceParams] = {}
 
-    def detect(image, camera: CameraModel, view: str) -> Detection:
-        params = cache.get(view)
-        if params is None:
-            params = cache[view] = reference.paper_params(preset, view)
-        return reference.detect(image, camera, params)
+        def run_opencv(images, camera, view):
+            params = cache.get(view) or cache.setdefault(view, reference.paper_params(preset, view))
+            return [reference.detect(image, camera, params) for image in images]
 
-    return detect
+        return run_opencv
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: CUDA is not available on this machine")
+    if preset == "wirenet":
+        from wirenet.plumb import detect_plumb
+
+        def run_plumb(images, camera, view):
+            return detect_plumb(torch.from_numpy(np.stack(images)).to(device), camera)
+
+        return run_plumb
+    from wirenet.pipeline import build_pipeline, detect_batch
+
+    pipelines: dict[tuple, object] = {}
+
+    def run_pipeline(images, camera, view):
+        key = (view, camera)
+        if key not in pipelines:
+            pipelines.clear()  # one camera and view at a time: keep one pipeline's buffers
+            pipelines[key] = build_pipeline(preset, view, camera, device=device)
+        return detect_batch(pipelines[key], np.stack(images))
+
+    return run_pipeline
 
 
 def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, preset: str = DEFAULT_PRESET,
-               camera: CameraModel | None = None, view: str | None = None, batch_size: int = 16,
-               progress: bool = True, log: Callable[[str], None] = print,
-               detector: Detector | None = None) -> RunSummary:
+               engine: str = "torch", device: str = "cpu", camera: CameraModel | None = None,
+               view: str | None = None, batch_size: int = 8, progress: bool = True,
+               log: Callable[[str], None] = print, detector: Engine | None = None) -> RunSummary:
     """Detect the wire in every image under ``paths`` and append one row per file to ``out``.
 
     Args:
         paths: files and folders (searched recursively).
         out: the results CSV; rows already there are kept and their files skipped (resume).
-        preset: one of :data:`PRESETS`.
+        preset, engine, device: the detector (see :func:`make_engine`).
         camera: the camera for every file; ``None`` takes the camera of each file's view.
         view: the view whose paper parameters to use for every file; ``None`` reads it from the folders.
-        batch_size: rows are made durable every ``batch_size`` files.
-        detector: overrides the engine (a callable ``(image, camera, view) -> Detection``).
+        batch_size: images per engine call; their rows are made durable together.
+        detector: overrides the engine.
 
     Raises:
         DataError: a path that does not exist, or no image file at all under ``paths``.
     """
     if view is not None and view not in paper.VIEWS:
         raise DataError(f"--view {view!r}: choose one of {', '.join(paper.VIEWS)}")
-    detector = detector or opencv_detector(preset)
+    detector = detector or make_engine(preset, engine, device=device)
     summary = RunSummary()
 
     def note_empty(folder) -> None:
@@ -87,45 +122,66 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
     files = list(iter_image_files(paths, on_empty_folder=note_empty))  # paths only, never pixels
     if not files:
         raise DataError(f"no image files under {', '.join(map(str, paths))}")
-    cameras: dict[tuple[str, int, int], CameraModel] = {}
+    cameras: dict[tuple, CameraModel] = {}
     with ResultsFile(out) as results:
         todo = [f for f in files if os.fspath(f) not in results.done]
         summary.skipped = len(files) - len(todo)
         if summary.skipped:
             log(f"resuming: {summary.skipped} of {len(files)} files already in {out}")
-        batch: list[dict[str, str]] = []
+        pending: list[tuple[str, np.ndarray, dict]] = []  # one batch: same size, view and camera
+        rows: dict[str, dict[str, str]] = {}
+        order: list[str] = []
+
+        def flush() -> None:
+            if pending:
+                _run_batch(pending, detector, rows)
+                pending.clear()
+            batch_rows = [rows.pop(p) for p in order]
+            order.clear()
+            results.append(batch_rows)
+            for row in batch_rows:
+                summary.files += 1
+                summary.errors += bool(row["error"])
+                summary.found += row["found"] == "true"
+
         for file in tqdm(todo, disable=not progress, unit="img", desc="detect", dynamic_ncols=True):
-            row = _detect_one(file, detector, preset, camera, view, cameras)
-            summary.files += 1
-            summary.errors += bool(row["error"])
-            summary.found += row["found"] == "true"
-            batch.append(row)
-            if len(batch) >= batch_size:
-                results.append(batch)
-                batch = []
-        results.append(batch)
+            path = os.fspath(file)
+            file_view = view or infer_view(file) or DEFAULT_VIEW
+            base = camera or CameraModel.preset(paper.VIEW_CAMERA[file_view])
+            extra = {"view": file_view, "camera": base.name, "preset": preset}
+            order.append(path)
+            try:
+                image = read_gray(file)
+                height, width = image.shape
+                extra.update(width=width, height=height)
+                key = (base, width, height)
+                matched = cameras.get(key) or cameras.setdefault(key, base.for_image(width, height))
+            except ImageError as exc:
+                rows[path] = format_row(path=path, error=str(exc), **extra)
+            except CameraError as exc:
+                rows[path] = format_row(path=path, error=f"{path}: {exc}", **extra)
+            else:
+                if pending and (pending[0][2]["camera_model"], pending[0][2]["view"]) != (matched, file_view):
+                    _run_batch(pending, detector, rows)  # another size, camera or view: its own engine call
+                    pending.clear()
+                pending.append((path, image, dict(extra, camera_model=matched)))
+            if len(order) >= batch_size:
+                flush()
+        flush()
     return summary
 
 
-def _detect_one(file, detector: Detector, preset: str, camera: CameraModel | None, view: str | None,
-                cameras: dict) -> dict[str, str]:
-    path = os.fspath(file)
-    file_view = view or infer_view(file) or DEFAULT_VIEW
-    base = camera or CameraModel.preset(paper.VIEW_CAMERA[file_view])
-    extra = {"view": file_view, "camera": base.name, "preset": preset}
+def _run_batch(pending, detector: Engine, rows: dict) -> None:
+    images = [image for _, image, _ in pending]
+    meta = pending[0][2]
     try:
-        image = read_gray(file)
-        height, width = image.shape
-        extra.update(width=width, height=height)
-        key = (base.name, width, height) if camera is None else (id(camera), width, height)
-        matched = cameras.get(key)
-        if matched is None:
-            matched = cameras[key] = base.for_image(width, height)
-        detection = detector(image, matched, file_view)
-    except ImageError as exc:
-        return format_row(path=path, error=str(exc), **extra)
-    except CameraError as exc:
-        return format_row(path=path, error=f"{path}: {exc}", **extra)
-    except Exception as exc:  # one bad file never stops a batch of thousands
-        return format_row(path=path, error=f"{path}: detection failed ({type(exc).__name__}: {exc})", **extra)
-    return format_row(path=path, found=detection.found, x=detection.x, score=detection.score, **extra)
+        detections = detector(images, meta["camera_model"], meta["view"])
+    except Exception as exc:  # a failure of the engine on one batch: error rows, the run goes on
+        for path, _, extra in pending:
+            info = {k: v for k, v in extra.items() if k != "camera_model"}
+            rows[path] = format_row(path=path, error=f"{path}: detection failed ({type(exc).__name__}: {exc})",
+                                    **info)
+        return
+    for (path, _, extra), detection in zip(pending, detections):
+        info = {k: v for k, v in extra.items() if k != "camera_model"}
+        rows[path] = format_row(path=path, found=detection.found, x=detection.x, score=detection.score, **info)

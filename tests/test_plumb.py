@@ -1,0 +1,107 @@
+"""The plumb-line detector on twin frames: found where the wire is, silent where it is not."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from wirenet import paper
+from wirenet.detection import Detection
+from wirenet.plumb import PlumbLineDetector, PlumbParams, detect_plumb, plumb_line
+from wirenet.synth import render_frame, view_camera
+
+SCALE = 0.5
+
+
+@pytest.fixture(scope="module")
+def frames():
+    """One frame per view of session 1, with its wire and without, at a small scale."""
+    out = []
+    for view in paper.VIEWS:
+        with_wire, truth = render_frame(view, 1, 40, scale=SCALE, seed=3)
+        without, _ = render_frame(view, 1, 40, scale=SCALE, seed=3, with_wire=False)
+        out.append((view, with_wire, without, truth))
+    return out
+
+
+def test_finds_the_wire_and_only_where_it_is(frames):
+    for view, with_wire, without, truth in frames:
+        camera = view_camera(view, scale=SCALE)
+        found, silent = detect_plumb(np.stack([with_wire, without]), camera)
+        assert found.found, (view, found)
+        assert abs(found.x - truth["x"]) <= 0.25 * with_wire.shape[1] / 1000, (view, found.x, truth["x"])
+        assert not silent.found, (view, silent)
+
+
+def test_batch_invariance_and_module(frames):
+    view, with_wire, without, _ = frames[0]
+    camera = view_camera(view, scale=SCALE)
+    batch = torch.from_numpy(np.stack([with_wire, without, with_wire]))[:, None]
+    together = PlumbLineDetector(camera)(batch)
+    alone = plumb_line(batch[:1], camera)
+    assert torch.equal(together["x"][:1], alone["x"]) and torch.equal(together["z"][:1], alone["z"])
+
+
+def test_subpixel_position_on_a_controlled_line():
+    """A straight line of known sub-pixel x, no distortion: the estimate follows it to a few hundredths."""
+    rng = np.random.default_rng(0)
+    height, width = 600, 800
+    errors = []
+    for true_x in (300.0, 300.25, 300.5, 300.75, 511.4):
+        xs = np.arange(width)[None, :]
+        line = 10.0 * np.exp(-0.5 * ((xs - true_x) / 0.8) ** 2)  # a PSF-blurred thin line
+        image = 110 + line + rng.normal(0, 1.0, (height, width))
+        out = plumb_line(torch.from_numpy(image).float()[None, None], None)
+        assert bool(out["found"][0])
+        errors.append(abs(float(out["x"][0]) - true_x))
+    assert max(errors) < 0.1, errors
+
+
+def test_gradient_of_x_reaches_the_image():
+    rng = np.random.default_rng(1)
+    image = torch.tensor(120 + rng.normal(0, 1, (300, 400)), dtype=torch.float32)
+    image[:, 200] += 12
+    image = image[None, None].requires_grad_(True)
+    out = plumb_line(image, None)
+    out["x"].sum().backward()
+    grad = image.grad[0, 0]
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+    # brightening the column to the right of the line pulls the estimate right
+    assert float(grad[:, 201].sum()) > 0 > float(grad[:, 199].sum())
+
+
+def test_flat_noise_is_not_a_wire():
+    rng = np.random.default_rng(2)
+    images = torch.tensor(100 + rng.normal(0, 2, (3, 1, 300, 400)), dtype=torch.float32)
+    out = plumb_line(images, None)
+    assert not out["found"].any() and torch.isnan(out["x"]).all()
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="too small"):
+        plumb_line(torch.zeros(1, 1, 8, 8), None)
+    with pytest.raises(ValueError, match="shape"):
+        plumb_line(torch.zeros(8, 8), None)
+
+
+@pytest.mark.slow
+def test_full_resolution_twin_accuracy():
+    """Full size, every view x session, a fresh seed: the figures the README reports, in miniature."""
+    rng = np.random.default_rng(20261213)
+    errors, right, total = [], 0, 0
+    for view in paper.VIEWS:
+        camera = view_camera(view)
+        for session in paper.SESSIONS:
+            for index in rng.integers(0, 800, 2):
+                for with_wire in (True, False):
+                    image, truth = render_frame(view, session, int(index), seed=777, with_wire=with_wire)
+                    det, = detect_plumb(image[None], camera)
+                    total += 1
+                    if truth["x"] is None:
+                        right += not det.found
+                    elif det.found:
+                        errors.append(abs(det.x - truth["x"]))
+                        right += errors[-1] <= 3
+    assert right / total >= 0.9
+    assert np.median(errors) <= 0.25

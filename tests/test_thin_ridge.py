@@ -1,0 +1,64 @@
+import pytest
+import torch
+
+from wirenet.ops.thin_ridge import ThinRidge, thin_ridge
+
+
+def _row(values):
+    return torch.tensor(values, dtype=torch.float64).view(1, 1, 1, -1).repeat(1, 1, 4, 1)
+
+
+def _both(image, **options):
+    out = thin_ridge(image, **options)
+    assert torch.equal(ThinRidge(**options)(image), out)
+    return out
+
+
+@pytest.mark.parametrize("polarity", [1.0, -1.0])
+def test_thin_line_of_either_polarity(polarity):
+    values = [100.0] * 21
+    values[10] += 20 * polarity
+    out = _both(_row(values))[0, 0, 0]
+    assert out.argmax() == 10 and out[10] == pytest.approx(20.0)
+    signed = thin_ridge(_row(values), signed=True)[0, 0, 0]
+    assert torch.sign(signed[10]) == polarity
+
+
+def test_line_between_two_pixels_still_answers():
+    values = [100.0] * 21
+    values[10] = values[11] = 115.0
+    assert float(_both(_row(values)).max()) > 0
+
+
+@pytest.mark.parametrize("values", [
+    [100.0] * 10 + [160.0] * 11,              # a step edge
+    [100.0] * 6 + [40.0] * 8 + [100.0] * 7,   # a wide dark band (a rope)
+    [float(3 * i) for i in range(21)],        # shading
+])
+def test_no_answer_to_edges_wide_lines_and_ramps(values):
+    assert float(_both(_row(values)).abs().max()) == 0.0
+
+
+def test_isolation_rejects_a_thin_gap_between_dark_bands():
+    values = [100.0] * 4 + [20.0] * 6 + [90.0] + [20.0] * 6 + [100.0] * 4
+    assert float(_both(_row(values), isolation=0).max()) > 0
+    assert float(_both(_row(values), isolation=8).max()) == 0.0
+
+
+def test_gradient_and_batch_invariance():
+    torch.manual_seed(0)
+    image = torch.rand(3, 1, 5, 30, dtype=torch.float64, requires_grad=True)
+    out = thin_ridge(image, isolation=5)
+    out.sum().backward()
+    assert torch.isfinite(image.grad).all() and image.grad.abs().sum() > 0
+    alone = thin_ridge(image[1:2].detach(), isolation=5)
+    assert torch.equal(alone, out[1:2].detach())
+
+
+def test_bad_input():
+    with pytest.raises(TypeError, match="floating"):
+        thin_ridge(torch.zeros(1, 1, 4, 4, dtype=torch.uint8))
+    with pytest.raises(ValueError, match="guard"):
+        thin_ridge(torch.zeros(1, 1, 4, 4), guard=1)
+    with pytest.raises(ValueError, match="shape"):
+        thin_ridge(torch.zeros(4, 4))

@@ -1,0 +1,92 @@
+"""A response to lines thinner than about two pixels, blind to edges and to wide lines.
+
+The 0.2 mm wire is about half a pixel wide: after the optics it is a ridge one to two pixels
+across, bright or dark. Canny sees it as two weak edges; a second derivative sees it directly but
+also answers at every step edge (a rope's border, a bar) and inside wide dark cables. This op
+keeps the second derivative's answer only where the flanks of the pixel are flat and agree.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from wirenet.ops._checks import check_image_batch
+
+__all__ = ["thin_ridge", "ThinRidge"]
+
+
+def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, signed: bool = False) -> torch.Tensor:
+    r"""Thin-line response along x (for near-vertical lines) of each image.
+
+    .. math::
+
+        L(x) = I(x) - \tfrac12 (I(x-1) + I(x+1)), \qquad
+        g(x) = \max(|I(x-g) - I(x+g)|,\ |I(x-g+1) - I(x-g)|,\ |I(x+g-1) - I(x+g)|),
+
+    and the response is ``relu(|L| - max(g, q))``: a ridge of either polarity whose two flanks,
+    ``guard`` pixels away, are flat and at the same level, in quiet surroundings: ``q`` is the
+    largest step ``|I(x+k) - I(x+k-1)|`` for ``guard < |k| <= isolation`` (0 when ``isolation
+    <= guard``), so that the thin bright gap between two dark ropes, or a line along a cable, does
+    not pass for a free-hanging wire. A step edge makes the flanks differ by its
+    height; a line wider than about ``2 guard - 3`` pixels makes a flank non-flat or ``L`` zero;
+    smooth shading makes ``L`` near zero. The two neighbours of a line answer with half its
+    response (they look like ridges of the other polarity): take the maximum along x.
+
+    Args:
+        image: ``(B, 1, H, W)`` floating images (any scale).
+        guard: distance of the flanks in pixels (>= 2).
+        isolation: how far out (pixels) the surroundings must be free of steps larger than the ridge.
+        signed: return ``sign(L) * response`` instead (bright ridges positive).
+
+    Returns:
+        ``(B, 1, H, W)``: the response, zero in the ``max(guard, isolation)`` columns at each side.
+        Differentiable almost everywhere in ``image``.
+
+    Example:
+        >>> image = torch.full((1, 1, 3, 12), 100.0)
+        >>> image[..., 5] = 130.0   # a thin bright line
+        >>> image[..., 9:] = 160.0  # a step edge
+        >>> thin_ridge(image)[0, 0, 0].tolist()  # the edge gives nothing; the line's neighbours half
+        [0.0, 0.0, 0.0, 0.0, 15.0, 30.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    """
+    check_image_batch(image, "image")
+    if not image.is_floating_point():
+        raise TypeError(f"image must be floating, got {image.dtype}")
+    if int(guard) != guard or guard < 2:
+        raise ValueError(f"guard must be an integer >= 2, got {guard}")
+    width = image.shape[-1]
+    out = torch.zeros_like(image)
+    g = guard
+    reach = max(g, int(isolation))
+    if width <= 2 * reach:
+        return out
+    c = image[..., reach:width - reach]
+
+    def at(offset: int) -> torch.Tensor:  # I(x + offset) over the interior columns
+        return image[..., reach + offset:width - reach + offset]
+
+    laplace = c - 0.5 * (at(-1) + at(1))
+    flanks = torch.maximum((at(-g) - at(g)).abs(),
+                           torch.maximum((at(-g + 1) - at(-g)).abs(), (at(g - 1) - at(g)).abs()))
+    for k in range(g + 1, reach + 1):
+        flanks = torch.maximum(flanks, torch.maximum((at(k) - at(k - 1)).abs(), (at(-k) - at(-k + 1)).abs()))
+    response = torch.relu(laplace.abs() - flanks)
+    out[..., reach:width - reach] = response * torch.sign(laplace) if signed else response
+    return out
+
+
+class ThinRidge(nn.Module):
+    """Module form of :func:`thin_ridge` (no learnable parameters).
+
+    Example:
+        >>> ThinRidge()(torch.rand(2, 1, 8, 16)).shape
+        torch.Size([2, 1, 8, 16])
+    """
+
+    def __init__(self, *, guard: int = 3, isolation: int = 0, signed: bool = False) -> None:
+        super().__init__()
+        self.guard, self.isolation, self.signed = guard, isolation, signed
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        return thin_ridge(image, guard=self.guard, isolation=self.isolation, signed=self.signed)

@@ -1,0 +1,268 @@
+"""The project's own wire detector: a thin plumb line, found from the physics of the wire.
+
+What the paper's methods could not use, and this detector does:
+
+- **Thin ridges, not edges.** The wire is about half a pixel wide: a one-to-two-pixel ridge of
+  either polarity. :func:`wirenet.ops.thin_ridge.thin_ridge` answers to exactly that and not to
+  step edges (ropes, bars, glare borders) or wide lines (cables), so the paper's Canny stage and
+  its two thresholds are gone.
+- **The whole height.** The wire is plumb and spans the frame, so rows are first averaged in blocks
+  (noise down by the square root of the block height, the wire untouched), and the votes of every
+  block along a candidate line are added up: a faint wire in a dark session is the sum of
+  hundreds of weak answers, while a crack or a glare streak only answers over part of the height.
+- **Contrast-free votes.** Each answer is measured in units of the frame's own noise and
+  saturated (``tanh``), so neither a dark session nor one strong distractor dominates.
+- **No remapping.** Ridge points are found in the raw (distorted) frame and only their
+  coordinates are undistorted, with the camera's exact inverse model: the wire is straight there,
+  and the image itself is never resampled (no interpolation blur of a sub-pixel line, and much less work).
+- **Sub-pixel position.** Each ridge point is placed by a parabola through its second
+  differences, and the line is refined by weighted least squares over the points near it.
+- **An honest "no wire".** A wire is reported only when the line stands out from the vote
+  profile of the frame (``z >= z_min``) and is supported along a fair part of the height.
+
+The reported x is contract 3's: the line's x at the middle row ``(H - 1) / 2`` of the frame that
+``cv2.undistort(img, K, D)`` produces.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from functools import lru_cache
+
+import numpy as np
+import torch
+from torch import nn
+
+from wirenet.camera import CameraModel
+from wirenet.detection import Detection
+from wirenet.ops._checks import check_image_batch
+from wirenet.ops.thin_ridge import thin_ridge
+
+__all__ = ["PlumbParams", "plumb_line", "PlumbLineDetector", "detect_plumb"]
+
+
+@dataclasses.dataclass(frozen=True)
+class PlumbParams:
+    """Settings of :func:`plumb_line`; lengths are pixels at 4000 px width unless said otherwise.
+
+    Attributes:
+        block_rows: rows averaged into one block (at 4000 px width; scaled, at least 1).
+        guard: flank distance of the thin-ridge response, in pixels of the image.
+        isolation: how far (pixels at 4000 px width, scaled) the surroundings of a ridge point
+            must be free of steps larger than the ridge (see :func:`~wirenet.ops.thin_ridge.thin_ridge`).
+        point_snr: a ridge point votes when its response exceeds this many noise units.
+        saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
+        max_tilt: largest ``|dx/dy|`` of the wire in the undistorted frame (0.035 is 2 degrees
+            of camera roll).
+        z_min: the line's votes must stand this many standard deviations above the rest of the
+            frame's vote profile.
+        support_min: and the fraction of blocks along the line holding a ridge point must be at least this.
+        refine_halfwidth: points within this distance (image pixels) of the line refine it.
+        segments: the height is cut into this many bands; a line's score is the sum over bands of
+            ``tanh(votes in the band / (segment_saturation * blocks per band))``, so a line must be
+            seen along the height (a wire) rather than strongly over a short stretch (the gap
+            between two ropes where they cross, a crack, a glare streak).
+        segment_saturation: see ``segments``.
+    """
+
+    block_rows: int = 16
+    guard: int = 3
+    isolation: int = 8
+    point_snr: float = 1.5
+    saturation_snr: float = 6.0
+    max_tilt: float = 0.035
+    z_min: float = 8.0
+    support_min: float = 0.03
+    refine_halfwidth: float = 1.5
+    segments: int = 8
+    segment_saturation: float = 0.05
+
+
+@lru_cache(maxsize=16)
+def _block_coordinates(camera: CameraModel | None, height: int, width: int, block: int) -> tuple[np.ndarray, ...]:
+    """Undistorted (u, v) of each block centre at integer columns, and their x-derivatives."""
+    rows = (np.arange(height // block) + 0.5) * block - 0.5
+    v, u = np.meshgrid(rows, np.arange(width, dtype=np.float64), indexing="ij")
+    if camera is None:
+        uu, vv = u, v
+    else:
+        uu, vv = camera.undistort_pixels(u, v)
+    duu = np.gradient(uu, axis=1) if width > 1 else np.ones_like(uu)
+    dvv = np.gradient(vv, axis=1) if width > 1 else np.zeros_like(vv)
+    return uu, vv, duu, dvv
+
+
+def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
+               params: PlumbParams = PlumbParams()) -> dict[str, torch.Tensor]:
+    """Find one thin, near-vertical straight line per image.
+
+    Args:
+        images: ``(B, 1, H, W)`` raw (distorted) images on the 0-255 scale, uint8 or floating.
+        camera: the images' camera (matched to their size with :meth:`CameraModel.for_image`);
+            ``None`` for images without distortion.
+        params: see :class:`PlumbParams`.
+
+    Returns:
+        A dict of ``(B,)`` tensors: ``x`` (at the middle row of the undistorted frame; NaN where
+        nothing was found), ``tilt`` (dx/dy), ``z`` (the line's votes in standard deviations of
+        the profile), ``support`` (fraction of blocks with a ridge point on the line) and
+        ``found`` (bool). ``x`` carries gradients to floating ``images``.
+
+    Notes:
+        Votes go to lines ``x = x0 + t (v - (H - 1) / 2)`` in the undistorted frame, on a grid of
+        1-px ``x0`` bins (each vote split between the two nearest) and tilts ``t`` spaced so that
+        a line moves by at most half a pixel at the top and bottom rows.
+
+    Example:
+        >>> image = torch.full((1, 1, 300, 400), 120.0) + torch.randn(1, 1, 300, 400)
+        >>> image[..., 211] += 12.0
+        >>> out = plumb_line(image)
+        >>> bool(out["found"][0]), round(float(out["x"][0]))
+        (True, 211)
+    """
+    check_image_batch(images, "images")
+    batch, _, height, width = images.shape
+    if camera is not None:
+        camera = camera.for_image(width, height)
+    x = images.float() if not images.is_floating_point() else images
+    device = x.device
+    block = max(1, round(params.block_rows * width / 4000))
+    blocks = height // block
+    if blocks < 2 or width <= 2 * params.guard + 2:
+        raise ValueError(f"images of {width} x {height} are too small for the plumb-line detector")
+    y = x[:, :, :blocks * block].reshape(batch, 1, blocks, block, width).mean(dim=3)  # (B, 1, Hb, W)
+
+    isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
+    response = thin_ridge(y, guard=params.guard, isolation=isolation)[:, 0]  # (B, Hb, W)
+    laplace = torch.zeros_like(y[:, 0])
+    laplace[..., 1:-1] = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
+    # the frame's noise in L: a robust scale over all of it (the wire is a negligible share)
+    noise = 1.4826 * laplace[..., 1:-1].abs().flatten(1).median(dim=1).values.clamp_min(1e-3)  # (B,)
+
+    # one point per ridge across x: the local maximum of the response, above the noise
+    left = torch.nn.functional.pad(response, (1, 0))[..., :-1]
+    right = torch.nn.functional.pad(response, (0, 1))[..., 1:]
+    keep = (response > left) & (response >= right) & (response > params.point_snr * noise[:, None, None])
+    b, row, col = torch.nonzero(keep, as_tuple=True)
+
+    # sub-pixel x of each point: parabola through L times the polarity of the centre
+    sign = torch.sign(laplace[b, row, col])
+    lm = laplace[b, row, (col - 1).clamp_min(0)] * sign
+    lc = laplace[b, row, col] * sign
+    lp = laplace[b, row, (col + 1).clamp_max(width - 1)] * sign
+    curvature = lm - 2 * lc + lp
+    delta = torch.where(curvature < 0, 0.5 * (lm - lp) / curvature.clamp_max(-1e-6), torch.zeros_like(lc))
+    delta = delta.clamp(-0.5, 0.5)
+    weight = torch.tanh(response[b, row, col] / (params.saturation_snr * noise[b]))
+
+    uu, vv, duu, dvv = (torch.as_tensor(a, dtype=torch.float32, device=device)
+                        for a in _block_coordinates(camera, height, width, block))
+    u = uu[row, col] + delta * duu[row, col]
+    v = vv[row, col] + delta * dvv[row, col]
+    y_mid = (height - 1) / 2
+
+    # votes on (tilt, x0): tilt steps move a line by half a pixel at the frame's top and bottom
+    steps = max(1, math.ceil(params.max_tilt * (height / 2) / 0.5))
+    tilts = torch.linspace(-params.max_tilt, params.max_tilt, 2 * steps + 1, device=device)
+    pad = math.ceil(params.max_tilt * height) + 2
+    bins = width + 2 * pad
+    x0 = u[:, None] - tilts[None, :] * (v[:, None] - y_mid) + pad  # (N, T)
+    low = torch.floor(x0)
+    frac = x0 - low
+    inside = (low >= 0) & (low <= bins - 2)  # lines through the point that leave the grid get no vote
+    low = low.long().clamp(0, bins - 2)
+    frac = frac * inside
+    segments = max(1, min(params.segments, blocks))
+    segment = row * segments // blocks
+    base = ((b * segments + segment)[:, None] * tilts.numel()
+            + torch.arange(tilts.numel(), device=device)[None, :]) * bins
+    votes = torch.zeros(batch * segments * tilts.numel() * bins, device=device, dtype=weight.dtype)
+    votes.index_add_(0, (base + low).flatten(), (weight[:, None] * (inside.float() - frac)).flatten())
+    votes.index_add_(0, (base + low + 1).flatten(), (weight[:, None] * frac).flatten())
+    votes = votes.view(batch, segments, tilts.numel(), bins)
+    saturation = params.segment_saturation * blocks / segments
+    scores = torch.tanh(votes / saturation).sum(dim=1)  # (B, T, bins)
+
+    profile, best_tilt = scores.max(dim=1)  # (B, bins)
+    profile[:, :pad] = 0  # the wire crosses the middle row inside the frame
+    profile[:, pad + width:] = 0
+    peak_value, peak_bin = profile.max(dim=1)
+    offsets = torch.arange(bins, device=device)[None, :]
+    away = (offsets - peak_bin[:, None]).abs() > 10  # the rest of the profile, the line's surroundings excluded
+    rest_mean = (profile * away).sum(1) / away.sum(1).clamp_min(1)
+    rest_var = (((profile - rest_mean[:, None]) ** 2) * away).sum(1) / away.sum(1).clamp_min(1)
+    z = (peak_value - rest_mean) / rest_var.sqrt().clamp_min(1e-6)
+
+    tilt0 = tilts[best_tilt.gather(1, peak_bin[:, None])[:, 0]]
+    x_line = peak_bin.to(torch.float32) - pad
+    # centroid of the peak's three bins: the sub-bin start of the refinement
+    near = torch.stack([profile.gather(1, (peak_bin + k).clamp(0, bins - 1)[:, None])[:, 0] for k in (-1, 0, 1)], 1)
+    x_line = x_line + (near[:, 2] - near[:, 0]) / near.sum(1).clamp_min(1e-6)
+
+    xs, ts, support = [], [], []
+    for image in range(batch):
+        mine = b == image
+        xi, ti, si = _refine(u[mine], v[mine] - y_mid, weight[mine], row[mine], x_line[image], tilt0[image],
+                             params.refine_halfwidth, blocks)
+        xs.append(xi)
+        ts.append(ti)
+        support.append(si)
+    x_mid = torch.stack(xs)
+    tilt = torch.stack(ts)
+    support_t = torch.stack(support)
+    found = (z >= params.z_min) & (support_t >= params.support_min) & torch.isfinite(x_mid)
+    return {"x": torch.where(found, x_mid, torch.full_like(x_mid, float("nan"))), "tilt": tilt, "z": z,
+            "support": support_t, "found": found}
+
+
+def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
+            t0: torch.Tensor, halfwidth: float, blocks: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weighted least squares of ``u = x0 + t dv`` over the points near the line; support fraction."""
+    x, t = x0, t0
+    for shrink in (1.0, 0.75):
+        near = (u - (x + t * dv)).abs() <= halfwidth * shrink
+        wn = w * near
+        total = wn.sum()
+        if total <= 0:
+            return x, t, torch.zeros((), device=u.device)
+        mean_dv = (wn * dv).sum() / total
+        mean_u = (wn * u).sum() / total
+        var_dv = (wn * (dv - mean_dv) ** 2).sum() / total
+        cov = (wn * (dv - mean_dv) * (u - mean_u)).sum() / total
+        t = torch.where(var_dv > 1e-6, cov / var_dv.clamp_min(1e-6), t)
+        x = mean_u - t * mean_dv
+    near = (u - (x + t * dv)).abs() <= 1.0
+    rows_hit = torch.zeros(blocks, device=u.device)
+    rows_hit[row[near]] = 1.0
+    return x, t, rows_hit.mean()
+
+
+class PlumbLineDetector(nn.Module):
+    """Module form of :func:`plumb_line` for one camera.
+
+    Example:
+        >>> detector = PlumbLineDetector(None)
+        >>> image = torch.full((2, 1, 200, 300), 90.0) + torch.randn(2, 1, 200, 300)
+        >>> image[1, ..., 150] -= 10.0
+        >>> detector(image)["found"].tolist()
+        [False, True]
+    """
+
+    def __init__(self, camera: CameraModel | None, params: PlumbParams = PlumbParams()) -> None:
+        super().__init__()
+        self.camera, self.params = camera, params
+
+    def forward(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        return plumb_line(images, self.camera, params=self.params)
+
+
+def detect_plumb(images, camera: CameraModel | None, params: PlumbParams = PlumbParams()) -> list[Detection]:
+    """:func:`plumb_line` as :class:`Detection` objects; ``images`` is ``(B, H, W)`` or ``(B, 1, H, W)`` uint8."""
+    tensor = torch.as_tensor(np.asarray(images)) if not isinstance(images, torch.Tensor) else images
+    if tensor.dim() == 3:
+        tensor = tensor[:, None]
+    with torch.no_grad():
+        out = plumb_line(tensor, camera, params=params)
+    return [Detection(bool(f), float(x) if f else None, float(z))
+            for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
