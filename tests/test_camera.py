@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from wirenet import paper
 from wirenet.camera import REQUIRED_KEYS, CameraError, CameraModel
+from budget import examples
 
 
 @pytest.mark.parametrize("name", sorted(paper.CAMERAS_TABLE_II))
@@ -98,7 +99,7 @@ def test_distort_pixels_matches_opencv(name):
     np.testing.assert_allclose(np.stack([ud, vd], 1), expected.reshape(-1, 2), atol=1e-8)
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(st.sampled_from(sorted(paper.CAMERAS_TABLE_II)), st.floats(0, 3999), st.floats(0, 2999))
 def test_undistort_pixels_inverts_distort_pixels(name, u, v):
     cam = CameraModel.preset(name)

@@ -13,6 +13,7 @@ from scipy import ndimage
 
 import wirenet.ops.canny as canny_module
 from wirenet.ops.canny import Canny, canny, gradient_magnitude, hysteresis, non_max_suppression, sobel
+from budget import examples
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -102,7 +103,7 @@ def _images(draw, max_side=64):
 _thresholds = st.one_of(st.floats(0, 600, allow_nan=False), st.integers(0, 600).map(float))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(img=_images(), t1=_thresholds, t2=_thresholds, aperture=st.sampled_from([3, 5, 7]),
        scale=st.sampled_from([1, 16]), l2=st.booleans())
 def test_parity_random_images(img, t1, t2, aperture, scale, l2):
@@ -112,7 +113,7 @@ def test_parity_random_images(img, t1, t2, aperture, scale, l2):
     _check_against_opencv([img], t1, t2, aperture_size=aperture, l2_gradient=l2)
 
 
-@settings(max_examples=15, deadline=None)
+@settings(max_examples=examples(15), deadline=None)
 @given(img=_images(max_side=24), t1=_thresholds, t2=_thresholds, aperture=st.sampled_from([3, 5, 7]),
        l2=st.booleans(), dtype=st.sampled_from([torch.float32, torch.float64]))
 def test_parity_float_input(img, t1, t2, aperture, l2, dtype):
@@ -200,7 +201,7 @@ def test_per_image_thresholds():
 # --------------------------------------------------------------------------- building blocks
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(img=_images(max_side=40), ksize=st.sampled_from([1, 3, 5, 7]))
 def test_sobel_matches_cv2(img, ksize):
     dx, dy = sobel(torch.from_numpy(img)[None, None], ksize=ksize)
@@ -210,7 +211,7 @@ def test_sobel_matches_cv2(img, ksize):
         np.testing.assert_array_equal(got[0, 0].numpy(), ref)
 
 
-@settings(max_examples=30, deadline=None)
+@settings(max_examples=examples(30), deadline=None)
 @given(img=_images(max_side=40), aperture=st.sampled_from([3, 5]), l2=st.booleans())
 def test_non_max_suppression_matches_cv2(img, aperture, l2):
     # With both thresholds at 0 every survivor is strong (survivors have m > 0), so cv2.Canny
@@ -222,7 +223,7 @@ def test_non_max_suppression_matches_cv2(img, aperture, l2):
     np.testing.assert_array_equal(keep[0, 0].numpy(), ref)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(h=st.integers(1, 48), w=st.integers(1, 48), density=st.floats(0.05, 0.9), strong_density=st.floats(0, 0.1),
        seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 3))
 def test_hysteresis_matches_labelling(h, w, density, strong_density, seed, batch):
@@ -465,7 +466,7 @@ def test_parity_at_paper_resolution():
 
 
 @pytest.mark.slow
-@settings(max_examples=300, deadline=None)
+@settings(max_examples=examples(300), deadline=None)
 @given(img=_images(max_side=96), t1=_thresholds, t2=_thresholds, aperture=st.sampled_from([3, 5, 7]),
        scale=st.sampled_from([1, 16]), l2=st.booleans())
 def test_parity_random_images_many(img, t1, t2, aperture, scale, l2):

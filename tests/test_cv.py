@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 
 from wirenet import cv, paper
 from wirenet.camera import CameraModel
+from budget import examples
 
 
 def _batch(seed, count, height, width):
@@ -40,7 +41,7 @@ def _run_both(images, wirenet_fn, cv2_fn, *, as_float, four_d):
 _layout = dict(as_float=st.booleans(), four_d=st.booleans())
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), k=st.sampled_from([1, 3, 5, 7, 9, 11]),
        sigma=st.sampled_from([0, 0.6, 1.3, 2.5]), **_layout)
 def test_gaussian_blur(seed, h, w, k, sigma, as_float, four_d):
@@ -48,7 +49,7 @@ def test_gaussian_blur(seed, h, w, k, sigma, as_float, four_d):
               lambda im: cv2.GaussianBlur(im, (k, k), sigma), as_float=as_float, four_d=four_d)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40),
        kernel=st.sampled_from([paper.SHARPEN_KERNEL, paper.EMBOSS_KERNEL, ((0.25, 0.5, 0.25),)]), **_layout)
 def test_filter2d(seed, h, w, kernel, as_float, four_d):
@@ -57,7 +58,7 @@ def test_filter2d(seed, h, w, kernel, as_float, four_d):
               as_float=as_float, four_d=four_d)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), t1=st.integers(0, 300),
        t2=st.integers(0, 300), aperture=st.sampled_from([3, 5]), l2=st.booleans(), **_layout)
 def test_canny(seed, h, w, t1, t2, aperture, l2, as_float, four_d):
@@ -66,7 +67,7 @@ def test_canny(seed, h, w, t1, t2, aperture, l2, as_float, four_d):
               as_float=as_float, four_d=four_d)
 
 
-@settings(max_examples=10, deadline=None)
+@settings(max_examples=examples(10), deadline=None)
 @given(seed=st.integers(0, 2**31), view=st.sampled_from(paper.VIEWS), **_layout)
 def test_undistort(seed, view, as_float, four_d):
     camera = CameraModel.preset(paper.VIEW_CAMERA[view]).for_image(160, 120)
@@ -84,7 +85,7 @@ def test_undistort_with_new_camera_matrix_and_short_coefficients():
                   lambda im: cv2.undistort(im, K, np.array(D), None, new_k), as_float=False, four_d=False)
 
 
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(seed=st.integers(0, 2**31), h=st.integers(1, 40), w=st.integers(1, 40), threshold=st.integers(0, 15),
        rho=st.sampled_from([1.0, 2.0]), theta=st.sampled_from([math.pi / 180, 0.05]))
 def test_hough_lines(seed, h, w, threshold, rho, theta):

@@ -23,6 +23,7 @@ from wirenet.ops.filter2d import (
     filter2d,
     sharpen,
 )
+from budget import examples
 
 SHARPEN = np.array(paper.SHARPEN_KERNEL, np.float32)
 EMBOSS = np.array(paper.EMBOSS_KERNEL, np.float32)
@@ -87,7 +88,7 @@ def _photographs() -> dict[str, np.ndarray]:
 # ------------------------------------------------------------------ parity
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     batch=st.integers(1, 3),

@@ -23,6 +23,7 @@ from wirenet.ops.gaussian_blur import (
     opencv_gaussian_kernel_fixed_point,
     opencv_gaussian_ksize,
 )
+from budget import examples
 
 
 def _reference_opencv_gaussian_blur(images: np.ndarray, ksize, sigma: float, sigma_y: float = 0.0) -> np.ndarray:
@@ -78,7 +79,7 @@ def test_kernel_is_opencvs_bit_for_bit(ksize, sigma):
     assert np.array_equal(np.array(opencv_gaussian_kernel(ksize, max(sigma, 0.0))), expected)
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=examples(100), deadline=None)
 @given(ksize=st.integers(0, 40).map(lambda k: 2 * k + 1), sigma=st.floats(0.01, 50.0))
 def test_kernel_is_opencvs_bit_for_bit_random_sigma(ksize, sigma):
     expected = cv2.getGaussianKernel(ksize, sigma, ktype=cv2.CV_64F).ravel()
@@ -112,7 +113,7 @@ def test_ksize_from_sigma_is_opencvs():
 KSIZES = [1, 3, 5, 7, 9, 11, 13, 15, 21, 31]
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     batch=st.integers(1, 3),

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wirenet.ops.hough import HoughAccumulator, hough_accumulator, hough_grid, hough_lines, hough_peaks
+from budget import examples
 
 
 def _reference_opencv_hough_lines(edges_u8, rho, theta, threshold, min_theta, max_theta, use_edgeval=False):
@@ -30,7 +31,7 @@ def _assert_lines_equal(edges_u8, rho, theta, threshold, min_theta=0.0, max_thet
     np.testing.assert_array_equal(peaks[:, 2].numpy(), expected[:, 2].astype(np.int64))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(h=st.integers(1, 48), w=st.integers(1, 48), density=st.floats(0, 0.4), seed=st.integers(0, 2**31),
        rho=st.sampled_from([0.5, 1.0, 1.5, 2.0, 3.7]),
        theta=st.sampled_from([math.pi / 180, math.pi / 90, 0.013, math.pi / 7, 0.5]),

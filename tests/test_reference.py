@@ -16,6 +16,7 @@ from wirenet.reference import (
     ReferenceDebug, ReferenceParams, detect, detect_file, fft_highpass_numpy, find_segments, hough_average,
     paper_params, preprocess, segments_array, valid_roi,
 )
+from budget import examples
 
 # --------------------------------------------------------------------------- references
 
@@ -275,7 +276,7 @@ def _random_image(seed, height, width):
     return image
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), height=st.integers(1, 48), width=st.integers(1, 64), mv=_METHOD_VIEW)
 def test_steps_match_direct_cv2_on_random_images(seed, height, width, mv):
     method, view = mv
@@ -304,7 +305,7 @@ def test_preprocess_options():
     np.testing.assert_array_equal(preprocess(image, identity), image)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), height=st.integers(1, 40), width=st.integers(1, 40),
        radius=st.integers(0, 30), to_uint8=st.sampled_from(["minmax", "clip"]))
 def test_fft_highpass_matches_unshifted_formulation(seed, height, width, radius, to_uint8):
@@ -429,7 +430,7 @@ def test_hough_average_scales_the_window_with_width():
     assert _average(segments, height=300, width=800).x == 101.5  # 4 px
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=examples(60), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), n=st.integers(0, 25), height=st.integers(1, 400),
        by_length=st.booleans())
 def test_hough_average_matches_brute_force(seed, n, height, by_length):
@@ -488,7 +489,7 @@ def test_detect_is_the_paper_script(easy_frames):
                                        _reference_paper_script(raw, cam, method, view))
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(seed=st.integers(0, 2**32 - 1), height=st.integers(1, 60), width=st.integers(1, 80), mv=_METHOD_VIEW)
 def test_detect_is_the_paper_script_on_random_images(seed, height, width, mv):
     raw = _random_image(seed, height, width)

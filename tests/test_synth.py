@@ -12,6 +12,7 @@ from wirenet import paper
 from wirenet.camera import CameraModel
 from wirenet.synth import (LABEL_COLUMNS, _band_fraction, frame_indices, frame_size, render_frame, render_twin,
                            view_camera)
+from budget import examples
 
 REQUIRED_COLUMNS = ("file", "x", "tilt", "session", "view", "camera", "width", "height", "wire_width_px", "index")
 
@@ -79,7 +80,7 @@ def test_wire_sits_on_its_label_after_cv2_undistort(view):
     _check_wire_geometry(view, 1, 100, scale=0.5)
 
 
-@settings(max_examples=6, deadline=None)
+@settings(max_examples=examples(6), deadline=None)
 @given(view=st.sampled_from(paper.VIEWS), session=st.sampled_from(paper.SESSIONS),
        index=st.integers(0, 800), seed=st.integers(0, 2 ** 32 - 1))
 def test_wire_geometry_random_frames(view, session, index, seed):
@@ -121,7 +122,7 @@ def _reference_band_fraction(d0, gx, gy, width, sigma, n=300):
     return float(np.mean(special.ndtr((width / 2 - d) / s) - special.ndtr((-width / 2 - d) / s)))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(d0=st.floats(-3, 3), gx=st.floats(-2, 2), gy=st.floats(-0.5, 0.5), width=st.floats(0.01, 2),
        sigma=st.floats(0.15, 1.0))
 def test_band_fraction_is_the_exact_integral(d0, gx, gy, width, sigma):
@@ -130,7 +131,7 @@ def test_band_fraction_is_the_exact_integral(d0, gx, gy, width, sigma):
     assert got == pytest.approx(_reference_band_fraction(d0, gx, gy, width, sigma), abs=2e-4)
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(d0=st.floats(-2, 2), gx=st.floats(0.3, 2), gy=st.floats(-0.5, 0.5), width=st.floats(0.01, 2))
 def test_band_fraction_without_psf_is_the_covered_area(d0, gx, gy, width):
     # For each footprint row the covered x-interval is exact; integrate over rows (midpoint, 20k).
@@ -143,7 +144,7 @@ def test_band_fraction_without_psf_is_the_covered_area(d0, gx, gy, width):
 
 
 # ----------------------------------------------------------------------------- frames
-@settings(max_examples=20, deadline=None)
+@settings(max_examples=examples(20), deadline=None)
 @given(scale=st.floats(0.004, 0.03), view=st.sampled_from(paper.VIEWS), session=st.sampled_from(paper.SESSIONS),
        index=st.integers(0, 800), seed=st.integers(0, 2 ** 32 - 1))
 def test_frames_tiny_and_odd_sizes(scale, view, session, index, seed):

@@ -29,6 +29,7 @@ from wirenet.ops.undistort import (
     undistort_maps,
     undistort_points,
 )
+from budget import examples
 
 PRESETS = ("C1", "C2", "C3", "C4")
 
@@ -135,7 +136,7 @@ def _images(draw, width, height):
     return ((np.arange(width)[None, :] * 7 + np.arange(height)[:, None] * 3) % 256).astype(np.uint8)
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=examples(40), deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(data=st.data())
 def test_undistort_random_cameras(data):
     cam, width, height = data.draw(_cameras())
@@ -306,7 +307,7 @@ def _reference_opencv_remap(images: np.ndarray, map_x: np.ndarray, map_y: np.nda
     return np.stack([cv2.remap(img, m1, m2, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT) for img in images])
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=examples(40), deadline=None)
 @given(src=st.tuples(st.integers(1, 40), st.integers(1, 40)), out=st.tuples(st.integers(1, 40), st.integers(1, 40)),
        seed=st.integers(0, 2**32 - 1), ties=st.booleans())
 def test_remap_bilinear_exact_matches_cv2_remap(src, out, seed, ties):
@@ -449,7 +450,7 @@ def test_undistort_points_opencv_method_matches_cv2(name):
     assert np.abs(got - _reference_opencv_undistort_points(pts, cam, None)).max() <= 1e-12
 
 
-@settings(max_examples=25, deadline=None)
+@settings(max_examples=examples(25), deadline=None)
 @given(camera=_cameras(), seed=st.integers(0, 2**32 - 1), iterations=st.integers(1, 12))
 def test_undistort_points_opencv_method_random_cameras(camera, seed, iterations):
     cam, width, height = camera
