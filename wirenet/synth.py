@@ -320,7 +320,11 @@ def _sequence(seed: int, session: int, view: str, n_frames: int) -> _Sequence:
         wall_level=rng.uniform(*light["level"]), roughness=rng.uniform(0.7, 1.4),
         vignetting=rng.uniform(0.3, 0.8), light_gradient=rng.uniform(-0.3, 0.3), gain=light["gain"],
         psf_sigma=rng.uniform(*_PSF_SIGMA_FULL),
-        wire_sign=1.0 if rng.random() < 0.7 else -1.0, wire_top=rng.uniform(0.4, 1.6),
+        # A lit steel wire is specular: where it catches the light it is several times as bright
+        # as the diffuse wall. The lower bound is set by the paper's own evidence: GCH (5x5 blur,
+        # Canny high threshold 100, 150-px segments) finds the wire in 98 % of the clean RtoR
+        # frames, which a 0.45-px line needs about 1.5x the wall's radiance to pass.
+        wire_sign=1.0 if rng.random() < 0.7 else -1.0, wire_top=rng.uniform(1.5, 4.0),
         wire_decay=rng.uniform(0.25, 0.8), wire_low=rng.uniform(-0.35, 0.25),
         wire_cycle=(rng.uniform(80, 400), rng.uniform(0, 2 * math.pi)),
         bars=tuple(bars), ropes=tuple(ropes), glare=glare)
