@@ -41,8 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="build a small synthetic twin, run the paper's four methods and wirenet's "
                                        "detector, print Table IX")
     demo.add_argument("--dir", type=Path, help="where to build the twin and write results (default: a temporary folder)")
-    demo.add_argument("--scale", type=_positive_float, default=0.5, help="resolution relative to 4000x3000 (default 0.5)")
-    demo.add_argument("--per-cell", type=_positive_int, default=2, help="images per session and view (default 2)")
+    demo.add_argument("--scale", type=_positive_float, default=1.0,
+                      help="resolution relative to 4000x3000 (default 1: the paper's parameters are for full size)")
+    demo.add_argument("--per-cell", type=_positive_int, default=1, help="images per session and view (default 1)")
     demo.add_argument("--seed", type=int, default=2026)
     demo.add_argument("--methods", nargs="+", choices=PRESETS, default=list(PRESETS),
                       help="presets to run: the paper's on the opencv engine, wirenet's on torch (default: all)")
