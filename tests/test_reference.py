@@ -45,13 +45,13 @@ def _reference_paper_script(raw, camera, method, view):
     return _reference_hough_average(lines, height, 20 * scale)
 
 
-def _reference_hough_average(lines, height, window, *, tolerance_deg=5.0, by_length=False):
+def _reference_hough_average(lines, height, window, *, tolerance_deg=5.0, by_length=False, midpoint=True):
     """Brute force: every window that starts at a segment's x, compared one by one."""
     middle = (height - 1) / 2
-    points = []  # (x at the middle row, segment length)
+    points = []  # (the segment's x, its length)
     for x1, y1, x2, y2 in lines:
         if math.degrees(math.atan2(abs(x2 - x1), abs(y2 - y1))) <= tolerance_deg:
-            x = x1 if y1 == y2 else x1 + (middle - y1) * (x2 - x1) / (y2 - y1)
+            x = (x1 + x2) / 2 if midpoint else (x1 if y1 == y2 else x1 + (middle - y1) * (x2 - x1) / (y2 - y1))
             points.append((x, max(abs(x2 - x1), abs(y2 - y1))))
     best_key, best = None, None
     for start, _ in points:
@@ -394,9 +394,9 @@ def test_hough_average_vertical_filter():
 
 def test_hough_average_x_at_the_middle_row_or_the_midpoint():
     # A segment from (100, 0) to (110, 1000) in a 3001-row image crosses the middle row 1500 at x = 115.
-    assert _average([[100, 0, 110, 1000]], height=3001).x == pytest.approx(115.0)
-    assert _average([[110, 1000, 100, 0]], height=3001).x == pytest.approx(115.0)  # endpoint order is irrelevant
-    assert _average([[100, 0, 110, 1000]], height=3001, segment_x="midpoint").x == pytest.approx(105.0)
+    assert _average([[100, 0, 110, 1000]], height=3001, segment_x="middle_row").x == pytest.approx(115.0)
+    assert _average([[110, 1000, 100, 0]], height=3001, segment_x="middle_row").x == pytest.approx(115.0)
+    assert _average([[100, 0, 110, 1000]], height=3001).x == pytest.approx(105.0)  # the default: the midpoint
     assert _average([[7, 3, 7, 3]]).x == 7.0  # a single point: its own x
 
 

@@ -113,9 +113,12 @@ class ReferenceParams:
         vertical_tolerance_deg: a segment is vertical when its angle from the vertical,
             ``atan2(|dx|, |dy|)``, is at most this many degrees. The paper only says "vertical";
             5 degrees admits a camera roll of a few degrees.
-        segment_x: the x each vertical segment contributes to the averaging: ``"middle_row"``
-            (its line's x at the image's middle row ``(H - 1) / 2``, so that a slightly tilted
-            wire is reported where contract 3 measures it) or ``"midpoint"`` (``(x1 + x2) / 2``).
+        segment_x: the x each vertical segment contributes to the averaging: ``"midpoint"``
+            (``(x1 + x2) / 2``, the paper's "x-coordinates of the lines") or ``"middle_row"``
+            (its line's x extrapolated to the image's middle row ``(H - 1) / 2``). The midpoint is
+            the default: extrapolation multiplies the integer rounding of HoughLinesP's endpoints
+            (a 150-px segment's slope is known to 1/150) by the distance to the middle row, which
+            put the paper's GCH 3 px off on clean full-size twin frames.
         window_px: width of the averaging window (the paper's 20 px at 4000 px width).
         window_weight: which window wins: ``"count"`` (the most segments, the paper's) or
             ``"length"`` (the longest in total: on synthetic frames FCH's wrap-around border
@@ -145,7 +148,7 @@ class ReferenceParams:
     min_line_length: int = paper.HOUGH_MIN_LINE_LENGTH["RtoR"]
     max_line_gap: int = paper.HOUGH_MAX_LINE_GAP
     vertical_tolerance_deg: float = 5.0
-    segment_x: str = "middle_row"
+    segment_x: str = "midpoint"
     window_px: float = float(paper.AVERAGING_WINDOW_PX)
     window_weight: str = "count"
     crop_roi: bool = True
@@ -469,7 +472,7 @@ def hough_average(segments: Any, *, image_height: int, image_width: int, params:
     Notes:
         1. Keep the segments whose angle from the vertical, ``atan2(|dx|, |dy|)``, is at most
            ``vertical_tolerance_deg``.
-        2. Each contributes one x (``segment_x``): by default its line's x at the middle row.
+        2. Each contributes one x (``segment_x``): by default its midpoint's.
         3. Among the closed windows ``[x_i, x_i + window_px]`` that start at one of those x, take
            the one holding the most segments (``window_weight="count"``, the paper's "most
            x-coordinates"); on ties, the one whose segments are longer in total, then the leftmost.
