@@ -54,7 +54,7 @@ def cases(width: int, height: int):
     sharpen_k = np.array(paper.SHARPEN_KERNEL, np.float32)
     emboss_k = np.array(paper.EMBOSS_KERNEL, np.float32)
     low, high = paper.CANNY_THRESHOLDS
-    radius = paper.FOURIER_MASK_RADIUS["RtoR"] * width / 4000
+    radius = round(paper.FOURIER_MASK_RADIUS["RtoR"] * width / 4000)
     return [
         ("gaussian_blur_5x5", lambda im: cv2.GaussianBlur(im, (5, 5), 0), lambda x: gaussian_blur(x, 5, 0.0)),
         ("gaussian_blur_7x7", lambda im: cv2.GaussianBlur(im, (7, 7), 0), lambda x: gaussian_blur(x, 7, 0.0)),
