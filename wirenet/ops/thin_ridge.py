@@ -16,7 +16,8 @@ from wirenet.ops._checks import check_image_batch
 __all__ = ["thin_ridge", "ThinRidge"]
 
 
-def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, signed: bool = False) -> torch.Tensor:
+def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, tolerance: float | torch.Tensor = 0.0,
+               signed: bool = False) -> torch.Tensor:
     r"""Thin-line response along x (for near-vertical lines) of each image.
 
     .. math::
@@ -24,7 +25,7 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, signe
         L(x) = I(x) - \tfrac12 (I(x-1) + I(x+1)), \qquad
         g(x) = \max(|I(x-g) - I(x+g)|,\ |I(x-g+1) - I(x-g)|,\ |I(x+g-1) - I(x+g)|),
 
-    and the response is ``relu(|L| - max(g, q))``: a ridge of either polarity whose two flanks,
+    and the response is ``relu(|L| - relu(max(g, q) - tolerance))``: a ridge of either polarity whose two flanks,
     ``guard`` pixels away, are flat and at the same level, in quiet surroundings: ``q`` is the
     largest step ``|I(x+k) - I(x+k-1)|`` for ``guard < |k| <= isolation`` (0 when ``isolation
     <= guard``), so that the thin bright gap between two dark ropes, or a line along a cable, does
@@ -37,6 +38,9 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, signe
         image: ``(B, 1, H, W)`` floating images (any scale).
         guard: distance of the flanks in pixels (>= 2).
         isolation: how far out (pixels) the surroundings must be free of steps larger than the ridge.
+        tolerance: flank differences and steps up to this size are taken for noise and not held
+            against the ridge: a number, or one per image as a ``(B,)`` tensor. Without it, the
+            largest of a dozen noisy differences would swallow a faint ridge in a noisy image.
         signed: return ``sign(L) * response`` instead (bright ridges positive).
 
     Returns:
@@ -71,7 +75,10 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, signe
                            torch.maximum((at(-g + 1) - at(-g)).abs(), (at(g - 1) - at(g)).abs()))
     for k in range(g + 1, reach + 1):
         flanks = torch.maximum(flanks, torch.maximum((at(k) - at(k - 1)).abs(), (at(-k) - at(-k + 1)).abs()))
-    response = torch.relu(laplace.abs() - flanks)
+    tolerance = torch.as_tensor(tolerance, dtype=image.dtype, device=image.device)
+    if tolerance.dim() == 1:
+        tolerance = tolerance.view(-1, 1, 1, 1)
+    response = torch.relu(laplace.abs() - torch.relu(flanks - tolerance))
     out[..., reach:width - reach] = response * torch.sign(laplace) if signed else response
     return out
 
@@ -84,9 +91,10 @@ class ThinRidge(nn.Module):
         torch.Size([2, 1, 8, 16])
     """
 
-    def __init__(self, *, guard: int = 3, isolation: int = 0, signed: bool = False) -> None:
+    def __init__(self, *, guard: int = 3, isolation: int = 0, tolerance: float = 0.0, signed: bool = False) -> None:
         super().__init__()
-        self.guard, self.isolation, self.signed = guard, isolation, signed
+        self.guard, self.isolation, self.tolerance, self.signed = guard, isolation, tolerance, signed
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return thin_ridge(image, guard=self.guard, isolation=self.isolation, signed=self.signed)
+        return thin_ridge(image, guard=self.guard, isolation=self.isolation, tolerance=self.tolerance,
+                          signed=self.signed)
