@@ -5,7 +5,6 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-import skimage.data
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -24,6 +23,7 @@ from wirenet.ops.filter2d import (
     sharpen,
 )
 from budget import examples
+from images import assert_exact, photographs, synthetic_images
 
 SHARPEN = np.array(paper.SHARPEN_KERNEL, np.float32)
 EMBOSS = np.array(paper.EMBOSS_KERNEL, np.float32)
@@ -44,26 +44,9 @@ def _assert_matches_opencv(images: np.ndarray, kernel: np.ndarray, anchor=None) 
         "float32": filter2d(batch.float(), torch.from_numpy(kernel).double(), anchor=anchor),
         "module": Filter2D(torch.from_numpy(kernel), anchor=anchor, learnable=False)(batch),
     }
-    for name, out in outputs.items():
-        assert out.dtype == torch.float32 and out.shape == batch.shape, name
-        assert torch.equal(out, out.round()), f"{name}: exact mode returned non-integers"
-        got = out.squeeze(1).to(torch.uint8).numpy()
-        differing = int((got != expected).sum())
-        assert differing == 0, f"{name}: {differing} of {expected.size} pixels differ from cv2"
+    assert_exact(outputs, expected, batch)
 
 
-def _images(seed: int, kind: str, batch: int, height: int, width: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    if kind == "random":
-        return rng.integers(0, 256, (batch, height, width), dtype=np.uint8)
-    if kind == "constant":
-        return np.full((batch, height, width), rng.integers(0, 256), np.uint8)
-    if kind == "extremes":
-        return (rng.integers(0, 2, (batch, height, width)) * 255).astype(np.uint8)
-    # structured: ramps, a checkerboard and a thin bright line on a dark background
-    y, x = np.mgrid[:height, :width]
-    stack = [((x * 255) // max(width - 1, 1)), ((x + y) % 2) * 255, np.where(x == width // 2, 250, 3)]
-    return np.stack([stack[i % 3] for i in range(batch)]).astype(np.uint8)
 
 
 def _kernel(seed: int, kind: str, kh: int, kw: int) -> np.ndarray:
@@ -79,10 +62,6 @@ def _kernel(seed: int, kind: str, kh: int, kw: int) -> np.ndarray:
     return (rng.normal(0, 1, (kh, kw)) * 3 / np.sqrt(kh * kw)).astype(np.float32)
 
 
-def _photographs() -> dict[str, np.ndarray]:
-    astronaut = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)
-    return {"camera": skimage.data.camera(), "coins": skimage.data.coins(), "moon": skimage.data.moon(),
-            "astronaut": astronaut, "text": skimage.data.text()}
 
 
 # ------------------------------------------------------------------ parity
@@ -100,8 +79,8 @@ def _photographs() -> dict[str, np.ndarray]:
     kernel_kind=st.sampled_from(["integer", "dyadic", "decimal", "tiny", "normal"]),
     anchored=st.booleans(),
 )
-def test_matches_opencv_on_random_images(seed, batch, height, width, kh, kw, image_kind, kernel_kind, anchored):
-    images = _images(seed, image_kind, batch, height, width)
+def test_matches_opencv_on_randomsynthetic_images(seed, batch, height, width, kh, kw, image_kind, kernel_kind, anchored):
+    images = synthetic_images(seed, image_kind, batch, height, width)
     kernel = _kernel(seed, kernel_kind, kh, kw)
     anchor = None
     if anchored:
@@ -121,7 +100,7 @@ def test_matches_opencv_on_photographs(name, kernel_name):
         "normal7x7": _kernel(7, "normal", 7, 7),
         "integer11x11": _kernel(11, "integer", 11, 11) / 16,
     }
-    photo = _photographs()[name]
+    photo = photographs()[name]
     crops = np.stack([photo[50:146, 150:277], photo[:96, -127:]])  # odd width: the scalar tail
     _assert_matches_opencv(crops, kernels[kernel_name])
 
@@ -129,13 +108,13 @@ def test_matches_opencv_on_photographs(name, kernel_name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["camera", "coins", "astronaut"])
 def test_matches_opencv_on_full_photographs(name):
-    photo = _photographs()[name][None]
+    photo = photographs()[name][None]
     for kernel in (SHARPEN, EMBOSS, _kernel(3, "normal", 5, 5)):
         _assert_matches_opencv(photo, kernel)
 
 
 def test_sharpen_and_emboss_match_opencv_with_the_papers_kernels():
-    images = np.stack([_photographs()["coins"][:80, :90], _images(3, "random", 1, 80, 90)[0]])
+    images = np.stack([photographs()["coins"][:80, :90], synthetic_images(3, "random", 1, 80, 90)[0]])
     batch = torch.from_numpy(images).unsqueeze(1)
     for out in (sharpen(batch), Sharpen()(batch)):
         assert np.array_equal(out.squeeze(1).to(torch.uint8).numpy(), _reference_opencv_filter2d(images, SHARPEN))
@@ -147,7 +126,7 @@ def test_sharpen_amount_one_is_the_papers_kernel():
     delta = np.zeros((3, 3))
     delta[1, 1] = 1
     assert np.array_equal(delta + 1.0 * np.array(LAPLACIAN_4), np.array(paper.SHARPEN_KERNEL))
-    images = _images(9, "random", 2, 17, 23)
+    images = synthetic_images(9, "random", 2, 17, 23)
     for amount in (0.0, 0.5, 2.0, 0.3):
         kernel = (delta + amount * np.array(LAPLACIAN_4)).astype(np.float32)
         got = sharpen(torch.from_numpy(images).unsqueeze(1), amount).squeeze(1).to(torch.uint8).numpy()
@@ -171,8 +150,8 @@ def test_float32_fma_body_and_unfused_tail_like_opencv():
 
 
 def test_batch_invariance():
-    photo = _photographs()["camera"][200:240, 180:233]
-    images = np.stack([photo, np.zeros_like(photo), np.full_like(photo, 255), _images(1, "random", 1, 40, 53)[0]])
+    photo = photographs()["camera"][200:240, 180:233]
+    images = np.stack([photo, np.zeros_like(photo), np.full_like(photo, 255), synthetic_images(1, "random", 1, 40, 53)[0]])
     kernel = torch.from_numpy(_kernel(2, "decimal", 5, 4))
     together = filter2d(torch.from_numpy(images).unsqueeze(1), kernel, anchor=(1, 3))
     for i in range(len(images)):
@@ -185,7 +164,7 @@ def test_compiled_path_matches_opencv(monkeypatch):
     """The fused kernel compiled for large CPU images, forced here on a small one (compiling takes
     10-30 s on 2 cores, hence slow)."""
     monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
-    images = np.stack([_photographs()["moon"][:72, :81], _images(4, "random", 1, 72, 81)[0]])
+    images = np.stack([photographs()["moon"][:72, :81], synthetic_images(4, "random", 1, 72, 81)[0]])
     for kernel in (SHARPEN, EMBOSS):
         _assert_matches_opencv(images, kernel)
     assert filter2d_module._FILTER2D_8U_COMPILED.compiled is not None or filter2d_module._FILTER2D_8U_COMPILED.failed
@@ -198,7 +177,7 @@ def test_compiler_failure_falls_back_to_eager(monkeypatch):
     monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
     monkeypatch.setattr(filter2d_module, "_FILTER2D_8U_COMPILED", CompiledKernel(filter2d_module._filter2d_8u_fused))
     monkeypatch.setattr(torch, "compile", broken_compile)
-    images = _images(8, "random", 2, 30, 31)
+    images = synthetic_images(8, "random", 2, 30, 31)
     with pytest.warns(RuntimeWarning, match="torch.compile unavailable"):
         _assert_matches_opencv(images, SHARPEN)
     _assert_matches_opencv(images, EMBOSS)  # no second warning needed: stays eager
@@ -215,7 +194,7 @@ def test_compiled_kernel_stops_at_its_shape_limit(monkeypatch):
 
 
 def test_float_input_keeps_its_dtype():
-    images = _images(2, "random", 2, 9, 12)
+    images = synthetic_images(2, "random", 2, 9, 12)
     out = filter2d(torch.from_numpy(images).unsqueeze(1).double(), SHARPEN.tolist())
     assert out.dtype == torch.float64
     assert np.array_equal(out.squeeze(1).to(torch.uint8).numpy(), _reference_opencv_filter2d(images, SHARPEN))
@@ -223,7 +202,7 @@ def test_float_input_keeps_its_dtype():
 
 def test_soft_mode_is_the_float_correlation():
     """exact=False equals cv2.filter2D in float64 (no rounding, no saturation) to float64 rounding."""
-    images = _images(6, "random", 2, 20, 27).astype(np.float64)
+    images = synthetic_images(6, "random", 2, 20, 27).astype(np.float64)
     kernel = _kernel(6, "normal", 4, 5).astype(np.float64) * 40  # large: saturation would show
     expected = np.stack([cv2.filter2D(im, cv2.CV_64F, kernel, anchor=(3, 1)) for im in images])
     got = filter2d(torch.from_numpy(images).unsqueeze(1), torch.from_numpy(kernel), anchor=(3, 1), exact=False)
@@ -244,7 +223,7 @@ def test_large_kernels_differ_from_opencv_dft_only_on_ties(shape):
     for kernels made of halves, ~0.01% for random float kernels).
     """
     assert shape[0] * shape[1] >= OPENCV_DFT_KERNEL_AREA
-    images = np.stack([_images(1, "random", 1, 70, 150)[0], _photographs()["coins"][:70, :150]])
+    images = np.stack([synthetic_images(1, "random", 1, 70, 150)[0], photographs()["coins"][:70, :150]])
     batch = torch.from_numpy(images).unsqueeze(1)
     rng = np.random.default_rng(shape[0] * 1000 + shape[1])
     halves = np.zeros(shape, np.float32).reshape(-1)
@@ -279,7 +258,7 @@ def test_gradcheck_soft_mode():
 
 def test_exact_mode_is_straight_through():
     """Forward: cv2's value; backward: the gradient of the float correlation."""
-    images = _images(3, "random", 2, 12, 13)
+    images = synthetic_images(3, "random", 2, 12, 13)
     kernel = torch.tensor(_kernel(3, "decimal", 3, 3), dtype=torch.float64)
     grads = {}
     for exact in (True, False):
@@ -298,7 +277,7 @@ def test_exact_mode_is_straight_through():
 
 def test_sharpen_amount_gradient_raises_edge_contrast():
     """d(contrast across an edge)/d(amount) > 0 on a real photograph, and the exact output agrees."""
-    photo = torch.from_numpy(_photographs()["coins"][60:140, 40:160].copy()).reshape(1, 1, 80, 120).float()
+    photo = torch.from_numpy(photographs()["coins"][60:140, 40:160].copy()).reshape(1, 1, 80, 120).float()
 
     def edge_contrast(out):  # mean |horizontal difference|: grows as edges get steeper
         return (out[..., 1:] - out[..., :-1]).abs().mean()
@@ -315,7 +294,7 @@ def test_sharpen_amount_gradient_raises_edge_contrast():
 def test_modules_hold_their_parameters():
     sharpener = Sharpen(0.8)
     assert [n for n, _ in sharpener.named_parameters()] == ["amount"]
-    image = torch.from_numpy(_photographs()["camera"][:40, :40].copy()).reshape(1, 1, 40, 40)
+    image = torch.from_numpy(photographs()["camera"][:40, :40].copy()).reshape(1, 1, 40, 40)
     sharpener(image).std().backward()
     assert sharpener.amount.grad is not None and torch.isfinite(sharpener.amount.grad)
     learnt = Filter2D(torch.ones(3, 3) / 9)

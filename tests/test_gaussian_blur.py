@@ -7,7 +7,6 @@ import math
 import cv2
 import numpy as np
 import pytest
-import skimage.data
 import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
@@ -24,6 +23,7 @@ from wirenet.ops.gaussian_blur import (
     opencv_gaussian_ksize,
 )
 from budget import examples
+from images import assert_exact, photographs, synthetic_images
 
 
 def _reference_opencv_gaussian_blur(images: np.ndarray, ksize, sigma: float, sigma_y: float = 0.0) -> np.ndarray:
@@ -42,31 +42,11 @@ def _assert_matches_opencv(images: np.ndarray, ksize, sigma: float = 0.0, sigma_
         "float32": gaussian_blur(batch.float(), ksize, torch.tensor(sigma), sigma_y=sy),
         "module": GaussianBlur(ksize, sigma, sigma_y=sy, learnable=False)(batch),
     }
-    for name, out in outputs.items():
-        assert out.dtype == torch.float32 and out.shape == batch.shape, name
-        assert torch.equal(out, out.round()), f"{name}: exact mode returned non-integers"
-        got = out.squeeze(1).to(torch.uint8).numpy()
-        differing = int((got != expected).sum())
-        assert differing == 0, f"{name}: {differing} of {expected.size} pixels differ from cv2"
+    assert_exact(outputs, expected, batch)
 
 
-def _images(seed: int, kind: str, batch: int, height: int, width: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    if kind == "random":
-        return rng.integers(0, 256, (batch, height, width), dtype=np.uint8)
-    if kind == "constant":
-        return np.full((batch, height, width), rng.integers(0, 256), np.uint8)
-    if kind == "extremes":
-        return (rng.integers(0, 2, (batch, height, width)) * 255).astype(np.uint8)
-    y, x = np.mgrid[:height, :width]  # ramps, a checkerboard, a one-pixel bright line
-    stack = [((x * 255) // max(width - 1, 1)), ((x + y) % 2) * 255, np.where(x == width // 2, 250, 3)]
-    return np.stack([stack[i % 3] for i in range(batch)]).astype(np.uint8)
 
 
-def _photographs() -> dict[str, np.ndarray]:
-    astronaut = cv2.cvtColor(skimage.data.astronaut(), cv2.COLOR_RGB2GRAY)
-    return {"camera": skimage.data.camera(), "coins": skimage.data.coins(), "moon": skimage.data.moon(),
-            "astronaut": astronaut, "text": skimage.data.text()}
 
 
 # ------------------------------------------------------------------ kernels
@@ -99,7 +79,7 @@ def test_small_tables_and_fixed_point_kernels():
 
 
 def test_ksize_from_sigma_is_opencvs():
-    images = _images(0, "random", 1, 40, 50)
+    images = synthetic_images(0, "random", 1, 40, 50)
     for sigma in (0.3, 0.5, 0.9, 1.25, 2.0):
         assert opencv_gaussian_ksize(sigma) == round(6 * sigma + 1) | 1
         _assert_matches_opencv(images, 0, sigma)
@@ -126,15 +106,15 @@ KSIZES = [1, 3, 5, 7, 9, 11, 13, 15, 21, 31]
     sigma_y=st.one_of(st.just(0.0), st.floats(0.05, 12.0)),
     image_kind=st.sampled_from(["random", "constant", "extremes", "structured"]),
 )
-def test_matches_opencv_on_random_images(seed, batch, height, width, kx, ky, square, sigma, sigma_y, image_kind):
-    images = _images(seed, image_kind, batch, height, width)
+def test_matches_opencv_on_randomsynthetic_images(seed, batch, height, width, kx, ky, square, sigma, sigma_y, image_kind):
+    images = synthetic_images(seed, image_kind, batch, height, width)
     _assert_matches_opencv(images, kx if square else (kx, ky), sigma, sigma_y)
 
 
 @pytest.mark.parametrize("shape", [(1, 1), (1, 2), (2, 1), (1, 37), (37, 1), (2, 3), (3, 3), (4, 9)])
 @pytest.mark.parametrize("ksize", [3, 5, 9, 31, (21, 3), (1, 15)])
 def test_images_smaller_than_the_kernel(shape, ksize):
-    images = np.stack([_images(1, "random", 1, *shape)[0], _images(2, "extremes", 1, *shape)[0]])
+    images = np.stack([synthetic_images(1, "random", 1, *shape)[0], synthetic_images(2, "extremes", 1, *shape)[0]])
     _assert_matches_opencv(images, ksize, 0.0)
     _assert_matches_opencv(images, ksize, 2.5, 0.7)
 
@@ -144,7 +124,7 @@ def test_images_smaller_than_the_kernel(shape, ksize):
                                                          (5, 1.0, 0.0), (9, 2.0, 0.5), ((3, 7), 0.0, 0.0),
                                                          (15, 3.0, 0.0)])
 def test_matches_opencv_on_photographs(name, ksize, sigma, sigma_y):
-    photo = _photographs()[name]
+    photo = photographs()[name]
     crops = np.stack([photo[40:136, 150:277], photo[:96, -127:]])
     _assert_matches_opencv(crops, ksize, sigma, sigma_y)
 
@@ -152,20 +132,20 @@ def test_matches_opencv_on_photographs(name, ksize, sigma, sigma_y):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", ["camera", "coins", "astronaut"])
 def test_matches_opencv_on_full_photographs(name):
-    photo = _photographs()[name][None]
+    photo = photographs()[name][None]
     for ksize, sigma in ((5, 0.0), (7, 0.0), (51, 8.0), (201, 30.0)):
         _assert_matches_opencv(photo, ksize, sigma)
 
 
 def test_papers_kernel_sizes():
-    images = np.stack([_photographs()["coins"][:90, :100], _images(5, "random", 1, 90, 100)[0]])
+    images = np.stack([photographs()["coins"][:90, :100], synthetic_images(5, "random", 1, 90, 100)[0]])
     for ksize in set(paper.GAUSSIAN_KSIZE.values()):
         _assert_matches_opencv(images, ksize, 0.0)
 
 
 def test_batch_invariance():
-    photo = _photographs()["camera"][200:240, 180:233]
-    images = np.stack([photo, np.zeros_like(photo), np.full_like(photo, 255), _images(1, "random", 1, 40, 53)[0]])
+    photo = photographs()["camera"][200:240, 180:233]
+    images = np.stack([photo, np.zeros_like(photo), np.full_like(photo, 255), synthetic_images(1, "random", 1, 40, 53)[0]])
     together = gaussian_blur(torch.from_numpy(images).unsqueeze(1), (7, 3), 1.7, sigma_y=0.9)
     for i in range(len(images)):
         alone = gaussian_blur(torch.from_numpy(images[i : i + 1]).unsqueeze(1), (7, 3), 1.7, sigma_y=0.9)
@@ -177,13 +157,13 @@ def test_compiled_path_matches_opencv(monkeypatch):
     """The fused kernel compiled for large CPU images, forced here on a small one (compiling takes
     10-30 s on 2 cores, hence slow)."""
     monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
-    images = np.stack([_photographs()["moon"][:72, :81], _images(4, "random", 1, 72, 81)[0]])
+    images = np.stack([photographs()["moon"][:72, :81], synthetic_images(4, "random", 1, 72, 81)[0]])
     _assert_matches_opencv(images, 5, 0.0)
     _assert_matches_opencv(images, (7, 3), 1.4, 0.6)
 
 
 def test_float64_input_keeps_its_dtype():
-    images = _images(2, "random", 2, 9, 12)
+    images = synthetic_images(2, "random", 2, 9, 12)
     out = gaussian_blur(torch.from_numpy(images).unsqueeze(1).double(), 5)
     assert out.dtype == torch.float64
     assert np.array_equal(out.squeeze(1).to(torch.uint8).numpy(), _reference_opencv_gaussian_blur(images, 5, 0))
@@ -191,7 +171,7 @@ def test_float64_input_keeps_its_dtype():
 
 def test_soft_mode_is_the_float_gaussian():
     """exact=False equals cv2.GaussianBlur on float64 images (cv2's double kernel) to rounding."""
-    images = _images(3, "random", 2, 30, 41).astype(np.float64)
+    images = synthetic_images(3, "random", 2, 30, 41).astype(np.float64)
     for ksize, sigma, sigma_y in ((5, 0.0, 0.0), (7, 1.3, 0.0), ((5, 9), 0.8, 2.1)):
         expected = _reference_opencv_gaussian_blur(images, ksize, sigma, sigma_y)
         got = gaussian_blur(torch.from_numpy(images).unsqueeze(1), ksize, sigma,
@@ -219,7 +199,7 @@ def test_gradcheck_soft_mode():
 
 def test_exact_mode_is_straight_through():
     """Forward: cv2's value; backward: the gradient of the float blur, for the image and sigma."""
-    images = _images(3, "random", 2, 12, 13)
+    images = synthetic_images(3, "random", 2, 12, 13)
     grads = {}
     for exact in (True, False):
         image = torch.from_numpy(images).unsqueeze(1).float().requires_grad_()
@@ -238,7 +218,7 @@ def test_exact_mode_is_straight_through():
 @pytest.mark.parametrize("exact", [True, False])
 def test_larger_sigma_lowers_the_variance_of_noise(exact):
     """d var(blur(noise)) / d sigma < 0, finite, and the forward values agree in direction."""
-    noise = torch.from_numpy(_images(7, "random", 2, 40, 40)).unsqueeze(1)
+    noise = torch.from_numpy(synthetic_images(7, "random", 2, 40, 40)).unsqueeze(1)
     sigma = torch.tensor(1.0, dtype=torch.float64, requires_grad=True)
     variance = gaussian_blur(noise, 9, sigma, exact=exact).var()
     variance.backward()
@@ -252,7 +232,7 @@ def test_module_learns_log_sigma():
     blur = GaussianBlur(7, 1.5)
     assert [n for n, _ in blur.named_parameters()] == ["log_sigma"]
     assert math.isclose(blur.sigma.item(), 1.5, rel_tol=1e-12)
-    noise = torch.from_numpy(_images(1, "random", 1, 32, 32)).unsqueeze(1)
+    noise = torch.from_numpy(synthetic_images(1, "random", 1, 32, 32)).unsqueeze(1)
     blur(noise).var().backward()
     assert torch.isfinite(blur.log_sigma.grad) and blur.log_sigma.grad < 0
     separate = GaussianBlur((5, 3), 1.5, sigma_y=0.7)

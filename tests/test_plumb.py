@@ -1,14 +1,12 @@
 """The plumb-line detector on twin frames: found where the wire is, silent where it is not."""
 
-import math
 
 import numpy as np
 import pytest
 import torch
 
 from wirenet import paper
-from wirenet.detection import Detection
-from wirenet.plumb import PlumbLineDetector, PlumbParams, detect_plumb, plumb_line
+from wirenet.plumb import PlumbLineDetector, detect_plumb, plumb_line
 from wirenet.synth import render_frame, view_camera
 
 SCALE = 0.5
