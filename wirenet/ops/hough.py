@@ -239,7 +239,7 @@ class HoughAccumulator(nn.Module):
     Example:
         >>> module = HoughAccumulator(thetas=torch.linspace(-0.05, 0.05, 11), weighted=True, soft_rho=True)
         >>> module(torch.rand(2, 1, 16, 16)).shape
-        torch.Size([2, 11, 129])
+        torch.Size([2, 11, 65])
     """
 
     def __init__(self, *, rho: float = 1.0, theta: float = math.pi / 180, min_theta: float = 0.0,
