@@ -78,7 +78,10 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu") -> E
             return detect_plumb(torch.from_numpy(np.stack(images)).to(device), camera)
 
         return run_plumb
-    from wirenet.pipeline import build_pipeline, detect_batch
+    try:
+        from wirenet.pipeline import build_pipeline, detect_batch
+    except ImportError:  # the torch pipeline of the paper's presets is not part of this build
+        raise ValueError(f"--preset {preset} runs on --engine opencv; --engine torch runs the wirenet preset") from None
 
     pipelines: dict[tuple, object] = {}
 
