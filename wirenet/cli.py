@@ -69,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
                         help="torch (batched, CPU or CUDA) or opencv (the paper's pipeline, image by image); "
                              "default torch")
     detect.add_argument("--device", default="cpu", help="torch device, e.g. cpu or cuda (default cpu)")
+    detect.add_argument("--threads", type=_positive_int, default=1,
+                        help="torch CPU threads (default 1: the detector's tensors are small and memory-bound, "
+                             "and OpenMP threads that wait on a busy core cost more than they save)")
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
     detect.add_argument("--batch-size", type=_positive_int, default=8,
                         help="images per engine call; their rows are made durable together (default 8)")
@@ -118,6 +121,10 @@ def _detect(args, parser) -> int:
         camera = CameraModel.resolve(args.camera) if args.camera else None
     except CameraError as exc:
         return _fail(parser, str(exc))
+    if args.engine == "torch":
+        import torch
+
+        torch.set_num_threads(args.threads)
     start = time.perf_counter()
     try:
         summary = run_detect(args.paths, out=args.out, preset=args.preset, engine=args.engine, device=args.device,
@@ -181,6 +188,10 @@ def _demo(args, parser) -> int:
             out = root / f"results-{method}.csv"
             start = time.perf_counter()
             engine = "torch" if method == "wirenet" else "opencv"
+            if engine == "torch":
+                import torch
+
+                torch.set_num_threads(1)  # as wirenet detect does by default (see its --threads)
             summary = run_detect([twin], out=out, preset=method, engine=engine, progress=progress)
             print(f"{method}: {summary.files + summary.skipped} images in {time.perf_counter() - start:.1f} s -> {out}")
             pairs += metrics.match_labels(metrics.load_results(out), labels, labels_root=twin)
