@@ -473,3 +473,13 @@ def test_parity_random_images_many(img, t1, t2, aperture, scale, l2):
     if aperture == 7:
         t1, t2 = t1 * scale, t2 * scale
     _check_against_opencv([img], t1, t2, aperture_size=aperture, l2_gradient=l2)
+
+
+def test_l2_magnitude_of_float_sobel_is_exact():
+    """A 5 x 5 Sobel of 0/255 pixels squares past float32's exact integers (2**24): found by hypothesis."""
+    img = np.array([[255, 255, 255, 0, 0, 0, 0, 0, 0, 255, 255, 255, 255, 255, 255, 255, 255, 255, 255],
+                    [255, 0, 255, 255, 0, 0, 255, 255, 0, 255, 255, 255, 0, 0, 255, 0, 255, 0, 0],
+                    [0, 0, 0, 0, 0, 0, 0, 255, 255, 255, 0, 255, 255, 0, 0, 255, 255, 255, 0]], np.uint8)
+    dx, dy = sobel(torch.from_numpy(img)[None, None], ksize=5)
+    keep = non_max_suppression(gradient_magnitude(dx, dy, l2_gradient=True), dx, dy)
+    np.testing.assert_array_equal(keep[0, 0].numpy(), _reference_opencv_canny(img, 0, 0, 5, True) > 0)

@@ -137,11 +137,14 @@ def gradient_magnitude(dx: torch.Tensor, dy: torch.Tensor, *, l2_gradient: bool 
     """Canny's gradient magnitude: ``|dx| + |dy|`` (L1, OpenCV's default) or ``dx**2 + dy**2``.
 
     The L2 form is the *squared* norm, as OpenCV compares it with squared thresholds; integer
-    inputs stay integer (int32 for L2, so no int16 overflow).
+    inputs stay integer (int32 for L2, so no int16 overflow), and floating inputs are squared in
+    float64: a 5 x 5 Sobel reaches 12,240 on 8-bit images, whose square float32 cannot hold exactly.
     """
     if l2_gradient:
         if not dx.is_floating_point():
             dx, dy = dx.to(torch.int32), dy.to(torch.int32)
+        elif dx.dtype != torch.float64:
+            dx, dy = dx.double(), dy.double()
         return dx * dx + dy * dy
     return dx.abs() + dy.abs()
 
