@@ -6,10 +6,15 @@
 Tests set their own example counts through ``budget.examples``; the profile sets the rest.
 """
 
+import os
+
 import torch
 from hypothesis import HealthCheck, settings
 
-settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow])
+# CI draws the same examples every run (a red CI should be reproducible); a developer's runs draw
+# new ones each time, which is how they keep finding cases.
+settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow],
+                          derandomize=os.environ.get("CI") == "true")
 settings.load_profile("default")
 
 # The tests run on small images, where threads cost more than they save (and CI has 2 cores).
