@@ -1,0 +1,167 @@
+"""The paper's methods end to end: the torch pipeline on batches against the reference OpenCV loop.
+
+    python bench/pipeline.py                                  # 4000x3000, all presets, 2 images, batch 2
+    python bench/pipeline.py --sizes 1000x750 --images 8 --batches 1 4 8
+    python bench/pipeline.py --device cuda --images 8 --batches 8
+
+Every implementation runs in its own subprocess on the same synthetic-twin frames (rendered once,
+before any timing), so that each process's peak resident memory (``getrusage`` max RSS) is its
+own; on CUDA the torch figure is ``torch.cuda.max_memory_allocated``. Prints a table and writes
+JSON records ``{preset, impl, size, batch, ms_per_image, ratio_vs_opencv, peak_memory_mb,
+first_call_ms}``: ``ms_per_image`` is the best of ``--repeats`` runs over all the images
+(``ratio_vs_opencv > 1`` means the torch pipeline is faster), ``first_call_ms`` the first run,
+which includes any kernel compilation. ``opencv`` is :func:`wirenet.reference.detect` one image at
+a time, as the paper ran it; ``torch-<device>`` is :func:`wirenet.pipeline.detect_batch`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
+
+VIEW = "RtoR"
+
+
+def render(width: int, height: int, count: int, folder: Path) -> Path:
+    from wirenet import synth
+
+    scale = width / paper.PAPER_IMAGE_SIZE[0]
+    frames = [synth.render_frame(VIEW, 1 + k % 4, 40 + 97 * k, scale=scale)[0] for k in range(count)]
+    if frames[0].shape != (height, width):
+        raise SystemExit(f"--sizes {width}x{height}: the twin renders {frames[0].shape[1]}x{frames[0].shape[0]} "
+                         f"at that width; use a 4:3 size")
+    path = folder / f"frames_{width}x{height}.npy"
+    np.save(path, np.stack(frames))
+    return path
+
+
+def worker(args: argparse.Namespace) -> None:
+    """One implementation, one preset, one batch size: time it and report one JSON line."""
+    import cv2
+    import torch
+
+    from wirenet import reference, synth
+    from wirenet.pipeline import build_pipeline, detect_batch
+
+    if args.threads:
+        torch.set_num_threads(args.threads)
+        cv2.setNumThreads(args.threads)
+    frames = np.load(args.frames)
+    camera = synth.view_camera(VIEW)
+    device = torch.device(args.device)
+    if args.impl == "opencv":
+        params = reference.paper_params(args.preset, VIEW)
+
+        def run() -> None:
+            for frame in frames:
+                reference.detect(frame, camera, params)
+
+        sync = lambda: None  # noqa: E731
+    else:
+        pipeline = build_pipeline(args.preset, VIEW, camera, device=device)
+        batches = [torch.from_numpy(frames[i:i + args.batch]).to(device) for i in range(0, len(frames), args.batch)]
+        sync = (lambda: torch.cuda.synchronize()) if device.type == "cuda" else (lambda: None)  # noqa: E731
+
+        def run() -> None:
+            for batch in batches:
+                detect_batch(pipeline, batch)
+
+    start = time.perf_counter()
+    run()
+    sync()
+    first = time.perf_counter() - start
+    best = float("inf")
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        run()
+        sync()
+        best = min(best, time.perf_counter() - start)
+    if args.impl != "opencv" and device.type == "cuda":
+        peak = torch.cuda.max_memory_allocated(device) / 2**20
+    else:
+        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
+    print(json.dumps(dict(ms_per_image=best * 1000 / len(frames), first_call_ms=first * 1000 / len(frames),
+                          peak_memory_mb=peak)))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", nargs="+", default=["4000x3000"], help="WxH, 4:3 (e.g. 1000x750)")
+    parser.add_argument("--presets", nargs="+", default=list(paper.METHODS), choices=paper.METHODS)
+    parser.add_argument("--images", type=int, default=2, help="frames per run (the same for every impl)")
+    parser.add_argument("--batches", nargs="+", type=int, default=[2], help="torch batch sizes")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=None, help="torch and cv2 threads (default: all cores)")
+    parser.add_argument("--out", type=Path, default=ROOT / "bench/results/pipeline.json")
+    # internal: run one implementation in this process
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--impl", help=argparse.SUPPRESS)
+    parser.add_argument("--preset", help=argparse.SUPPRESS)
+    parser.add_argument("--batch", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--frames", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.worker:
+        worker(args)
+        return
+    if args.device.startswith("cuda"):
+        import torch
+
+        if not torch.cuda.is_available():
+            raise SystemExit(f"--device {args.device}: CUDA is not available on this machine")
+    records = []
+    print(f"{'preset':6s} {'size':>10s} {'impl':>10s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s} "
+          f"{'peak MB':>8s} {'first ms':>9s}")
+    with tempfile.TemporaryDirectory() as folder:
+        for size in args.sizes:
+            width, height = map(int, size.lower().split("x"))
+            frames = render(width, height, args.images, Path(folder))
+            for preset in args.presets:
+                runs = [("opencv", 1)] + [(f"torch-{args.device.split(':')[0]}", b) for b in args.batches]
+                opencv_ms = None
+                for impl, batch in runs:
+                    command = [sys.executable, __file__, "--worker", "--impl", impl, "--preset", preset,
+                               "--batch", str(batch), "--frames", str(frames), "--device", args.device,
+                               "--repeats", str(args.repeats)]
+                    if args.threads:
+                        command += ["--threads", str(args.threads)]
+                    done = subprocess.run(command, capture_output=True, text=True)
+                    if done.returncode != 0:  # e.g. out of memory at a large batch: report, go on
+                        print(f"{preset:6s} {size:>10s} {impl:>10s} {batch:5d}   failed: {done.stderr.strip()[-300:]}")
+                        continue
+                    result = json.loads(done.stdout.strip().splitlines()[-1])
+                    if impl == "opencv":
+                        opencv_ms = result["ms_per_image"]
+                    ratio = opencv_ms / result["ms_per_image"] if opencv_ms else float("nan")
+                    records.append(dict(preset=preset, impl=impl, size=size, batch=batch, ratio_vs_opencv=ratio,
+                                        **result))
+                    print(f"{preset:6s} {size:>10s} {impl:>10s} {batch:5d} {result['ms_per_image']:9.1f} {ratio:7.2f} "
+                          f"{result['peak_memory_mb']:8.0f} {result['first_call_ms']:9.0f}", flush=True)
+    import cv2
+    import torch
+
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    meta = dict(torch=torch.__version__, cv2=cv2.__version__, threads=args.threads or torch.get_num_threads(),
+                images=args.images, repeats=args.repeats, view=VIEW, machine=platform.machine(),
+                processor=platform.processor(), device=args.device,
+                cuda=torch.cuda.get_device_name(0) if args.device.startswith("cuda") else None)
+    args.out.write_text(json.dumps({"meta": meta, "records": records}, indent=1) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
