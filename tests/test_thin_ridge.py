@@ -1,6 +1,10 @@
+import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from budget import examples
 from wirenet.ops.thin_ridge import ThinRidge, thin_ridge
 
 
@@ -62,3 +66,27 @@ def test_bad_input():
         thin_ridge(torch.zeros(1, 1, 4, 4), guard=1)
     with pytest.raises(ValueError, match="shape"):
         thin_ridge(torch.zeros(4, 4))
+
+
+def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance: float) -> np.ndarray:
+    """The docstring's formula, one pixel at a time."""
+    width, g = row.size, guard
+    reach = max(g, isolation)
+    out = np.zeros(width)
+    for x in range(reach, width - reach):
+        laplace = row[x] - 0.5 * (row[x - 1] + row[x + 1])
+        flanks = max(abs(row[x - g] - row[x + g]), abs(row[x - g + 1] - row[x - g]), abs(row[x + g - 1] - row[x + g]))
+        for k in range(g + 1, reach + 1):
+            flanks = max(flanks, abs(row[x + k] - row[x + k - 1]), abs(row[x - k] - row[x - k + 1]))
+        out[x] = max(abs(laplace) - max(flanks - tolerance, 0.0), 0.0)
+    return out
+
+
+@settings(max_examples=examples(25))
+@given(width=st.integers(1, 40), guard=st.integers(2, 5), isolation=st.integers(0, 10),
+       tolerance=st.sampled_from([0.0, 0.5, 3.0]), seed=st.integers(0, 2**16))
+def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, tolerance, seed):
+    rows = np.random.default_rng(seed).integers(0, 256, (3, width)).astype(np.float64)
+    out = _both(torch.from_numpy(rows).view(1, 1, 3, width), guard=guard, isolation=isolation, tolerance=tolerance)
+    for r in range(3):
+        np.testing.assert_array_equal(out[0, 0, r].numpy(), _reference_thin_ridge(rows[r], guard, isolation, tolerance))

@@ -39,7 +39,7 @@ from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
 from wirenet.ops.thin_ridge import thin_ridge
 
-__all__ = ["PlumbParams", "plumb_line", "PlumbLineDetector", "detect_plumb"]
+__all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "PlumbLineDetector", "detect_plumb"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -134,16 +134,64 @@ def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
         (True, 211)
     """
     check_image_batch(images, "images")
+    return plumb_line_from_blocks(row_blocks(images, params=params), height=images.shape[-2], camera=camera,
+                                  params=params)
+
+
+def _block_size(width: int, params: PlumbParams) -> int:
+    return max(1, round(params.block_rows * width / 4000))
+
+
+def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
+    """The detector's first stage: rows averaged in blocks of ``params.block_rows`` (scaled to the width).
+
+    The wire is plumb, so averaging along the rows leaves it untouched and lowers the noise by the
+    square root of the block height; the data shrinks by the same factor, which is why a batch
+    run does this where the image is decoded (see :mod:`wirenet.detect`).
+
+    Args:
+        images: ``(B, 1, H, W)``, uint8 or floating.
+
+    Returns:
+        ``(B, 1, H // block, W)`` float32 (floating input keeps its dtype and its gradients); the
+        rows below the last whole block are dropped. For uint8 input the sums are exact integers,
+        so the result equals ``images.float()`` averaged the same way, bit for bit.
+
+    Example:
+        >>> row_blocks(torch.full((1, 1, 3000, 4000), 7, dtype=torch.uint8)).shape
+        torch.Size([1, 1, 187, 4000])
+    """
+    check_image_batch(images, "images")
     batch, _, height, width = images.shape
-    if camera is not None:
-        camera = camera.for_image(width, height)
-    x = images.float() if not images.is_floating_point() else images
-    device = x.device
-    block = max(1, round(params.block_rows * width / 4000))
+    block = _block_size(width, params)
     blocks = height // block
     if blocks < 2 or width <= 2 * params.guard + 2:
         raise ValueError(f"images of {width} x {height} are too small for the plumb-line detector")
-    y = x[:, :, :blocks * block].reshape(batch, 1, blocks, block, width).mean(dim=3)  # (B, 1, Hb, W)
+    rows = images[:, :, :blocks * block].reshape(batch, 1, blocks, block, width)
+    if images.is_floating_point():
+        return rows.mean(dim=3)
+    if images.dtype != torch.uint8:
+        return rows.float().mean(dim=3)
+    # integer sums row by row instead of a float copy of the whole image: 4x less memory traffic
+    total = rows[:, :, :, 0].to(torch.int16 if block <= 128 else torch.int32)
+    for r in range(1, block):
+        total += rows[:, :, :, r]
+    return total.float() / block
+
+
+def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
+                           params: PlumbParams = PlumbParams()) -> dict[str, torch.Tensor]:
+    """:func:`plumb_line` after :func:`row_blocks`: ``means`` is its ``(B, 1, Hb, W)`` output for images ``height`` rows high."""
+    check_image_batch(means, "means")
+    batch, _, blocks, width = means.shape
+    block = _block_size(width, params)
+    if height // block != blocks:
+        raise ValueError(f"means holds {blocks} rows of blocks, but images {height} rows high give "
+                         f"{height // block} blocks of {block} rows")
+    if camera is not None:
+        camera = camera.for_image(width, height)
+    device = means.device
+    y = means if means.is_floating_point() else means.float()
 
     isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
     response = thin_ridge(y, guard=params.guard, isolation=isolation)[:, 0]  # (B, Hb, W)
@@ -194,7 +242,7 @@ def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
     votes.index_add_(0, (base + low + 1).flatten(), (weight[:, None] * frac).flatten())
     votes = votes.view(batch, segments, tilts.numel(), bins)
     saturation = params.segment_saturation * blocks / segments
-    scores = torch.tanh(votes / saturation).sum(dim=1)  # (B, T, bins)
+    scores = votes.div_(saturation).tanh_().sum(dim=1)  # (B, T, bins); in place: the grid is large
 
     profile, best_tilt = scores.max(dim=1)  # (B, bins)
     profile[:, :pad] = 0  # the wire crosses the middle row inside the frame

@@ -65,16 +65,23 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, toler
     reach = max(g, int(isolation))
     if width <= 2 * reach:
         return out
-    c = image[..., reach:width - reach]
+    n = width - 2 * reach
 
     def at(offset: int) -> torch.Tensor:  # I(x + offset) over the interior columns
-        return image[..., reach + offset:width - reach + offset]
+        return image[..., reach + offset:reach + offset + n]
 
-    laplace = c - 0.5 * (at(-1) + at(1))
-    flanks = torch.maximum((at(-g) - at(g)).abs(),
-                           torch.maximum((at(-g + 1) - at(-g)).abs(), (at(g - 1) - at(g)).abs()))
-    for k in range(g + 1, reach + 1):
-        flanks = torch.maximum(flanks, torch.maximum((at(k) - at(k - 1)).abs(), (at(-k) - at(-k + 1)).abs()))
+    laplace = at(0) - 0.5 * (at(-1) + at(1))
+    # Every flank and surround term is a step |I(j + 1) - I(j)|: on the right those at j = x + g - 1
+    # .. x + reach - 1, on the left at j = x - reach .. x - g. Both are windows of one running
+    # maximum over the steps, computed once (the same values as taking each step separately).
+    steps = (image[..., 1:] - image[..., :-1]).abs()
+    span = reach - g + 1
+    if span > 1:
+        steps = torch.nn.functional.max_pool1d(steps.reshape(-1, 1, width - 1), span, stride=1).view(
+            *image.shape[:-1], width - span)
+    right = steps[..., reach + g - 1:reach + g - 1 + n]
+    left = steps[..., :n]
+    flanks = torch.maximum((at(-g) - at(g)).abs(), torch.maximum(left, right))
     tolerance = torch.as_tensor(tolerance, dtype=image.dtype, device=image.device)
     if tolerance.dim() == 1:
         tolerance = tolerance.view(-1, 1, 1, 1)
