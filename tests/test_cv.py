@@ -99,6 +99,109 @@ def test_hough_lines(seed, h, w, threshold, rho, theta):
         np.testing.assert_array_equal(plain.numpy(), ref[:, :2])
 
 
+def _reference_opencv_houghlinesp(edges_u8: np.ndarray, rho, theta, threshold, min_line_length=0,
+                                   max_line_gap=0) -> np.ndarray:
+    """What the installed OpenCV says, as (N, 4) int32 (cv2 returns None or an empty array for none)."""
+    lines = cv2.HoughLinesP(edges_u8, rho, theta, threshold, minLineLength=min_line_length, maxLineGap=max_line_gap)
+    return np.zeros((0, 4), np.int32) if lines is None else lines.reshape(-1, 4).astype(np.int32)
+
+
+def _segment_set(segments: np.ndarray) -> set[tuple[int, ...]]:
+    """Segments with their end points in order; the order of the segments is cv2's visiting order."""
+    return {tuple(int(v) for v in row) for row in segments}
+
+
+@st.composite
+def _vertical_line_maps(draw):
+    """One to three edge maps, each empty or holding one vertical 1-px line with holes that the gap
+    rule bridges: cv2.HoughLinesP's answer on these does not depend on its visiting order. Every
+    pixel it visits votes for the line's angle-0 cell, any other cell gets a subset of those
+    votes, and ties go to the first angle, so it always walks the line itself. With two lines its
+    partial votes can favour a slanted cell through both (two 5-px lines 8 columns and 20 rows
+    apart, ``threshold=5``, found by this test), and a hole longer than ``maxLineGap`` splits the
+    line into runs whose votes it removes a run at a time (see ``tests/test_segments.py``)."""
+    count, height, width = draw(st.integers(1, 3)), draw(st.integers(1, 90)), draw(st.integers(1, 60))
+    maps = np.zeros((count, height, width), np.uint8)
+    threshold = draw(st.integers(0, 12))
+    max_gap = draw(st.sampled_from([0, 1, 1.5, 2, 2.5, 3, 3.4]))  # cv2 rounds it half to even
+    gap = round(max_gap)
+    for edges in maps:
+        if not draw(st.booleans()) and count > 1:
+            continue
+        column, length = draw(st.integers(0, width - 1)), draw(st.integers(1, height))
+        y = draw(st.integers(0, height - length))
+        edges[y:y + length, column] = 255
+        if gap and length > gap + 2 and draw(st.booleans()):
+            hole = draw(st.integers(y + 1, y + length - gap - 1))
+            edges[hole:hole + draw(st.integers(1, gap)), column] = 0
+    min_length = draw(st.sampled_from([0, 1, 2.5, 3.5, 5, 7.4, 12, 20.5, 30]))
+    return maps, {"threshold": threshold, "min_line_length": min_length, "max_line_gap": max_gap}
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(case=_vertical_line_maps(), as_float=st.booleans(), four_d=st.booleans())
+def test_hough_lines_p_vertical_lines_equal_opencv(case, as_float, four_d):
+    maps, options = case
+    src = torch.from_numpy(maps)
+    src = src.float() if as_float else src
+    src = src[:, None] if four_d else src
+    got = cv.HoughLinesP(src, 1, math.pi / 180, options["threshold"], minLineLength=options["min_line_length"],
+                         maxLineGap=options["max_line_gap"])
+    assert len(got) == len(maps)
+    for edges, segments in zip(maps, got):
+        assert segments.dtype == torch.int32 and segments.dim() == 2 and segments.shape[1] == 4
+        expected = _reference_opencv_houghlinesp(edges, 1, math.pi / 180, options["threshold"],
+                                                 options["min_line_length"], options["max_line_gap"])
+        assert len(segments) == len(expected)
+        assert _segment_set(segments.numpy()) == _segment_set(expected)  # end points in cv2's order too
+
+
+def test_hough_lines_p_empty_and_layout():
+    empty = torch.zeros(2, 1, 12, 9, dtype=torch.uint8)
+    for segments in cv.HoughLinesP(empty, 1, math.pi / 180, 1):
+        assert segments.shape == (0, 4) and segments.dtype == torch.int32
+    assert _reference_opencv_houghlinesp(empty[0, 0].numpy(), 1, math.pi / 180, 1).shape == (0, 4)
+    edges = np.zeros((30, 20), np.uint8)
+    edges[3:25, 7] = 255
+    for threshold in (0, 1, 22, 23):  # 0 acts as 1; a line needs `threshold` votes
+        got = cv.HoughLinesP(torch.from_numpy(edges)[None], 1, math.pi / 180, threshold)[0].numpy()
+        np.testing.assert_array_equal(got, _reference_opencv_houghlinesp(edges, 1, math.pi / 180, threshold))
+    assert cv.HoughLinesP(torch.from_numpy(edges)[None], 1, math.pi / 180, 22)[0].tolist() == [[7, 24, 7, 3]]
+
+
+def test_hough_lines_p_is_not_opencv_where_its_order_matters():
+    """A short horizontal line: cv2 ties it with the angles just below 90 degrees, walks the first
+    of them and leaves the row; this algorithm keeps the row (see HoughLinesP's Notes)."""
+    edges = np.zeros((37, 51), np.uint8)
+    edges[15, 14:46] = 255
+    expected = _reference_opencv_houghlinesp(edges, 1, math.pi / 180, 8, 7)
+    got = cv.HoughLinesP(torch.from_numpy(edges)[None], 1, math.pi / 180, 8, minLineLength=7)[0].numpy()
+    assert expected.tolist() == [[14, 15, 33, 15]] and got.tolist() == [[14, 15, 45, 15]]
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"rho": 0}, "rho"), ({"rho": float("nan")}, "rho"), ({"theta": -0.1}, "theta"),
+    ({"threshold": -1}, "threshold"), ({"threshold": 2.5}, "threshold"), ({"threshold": True}, "threshold"),
+    ({"minLineLength": -1}, "minLineLength"), ({"maxLineGap": -0.5}, "maxLineGap"),
+    ({"maxLineGap": float("inf")}, "maxLineGap"),
+])
+def test_hough_lines_p_bad_arguments_are_named(kwargs, match):
+    args = {"rho": 1.0, "theta": math.pi / 180, "threshold": 5} | kwargs
+    image = torch.zeros(1, 8, 8, dtype=torch.uint8)
+    with pytest.raises(ValueError, match=match):
+        cv.HoughLinesP(image, **args)
+    if "threshold" not in kwargs or not isinstance(kwargs["threshold"], float):
+        with pytest.raises(cv2.error):  # cv2 refuses them as well
+            cv2.HoughLinesP(image[0].numpy(), **{k: v for k, v in args.items()})
+
+
+def test_hough_lines_p_bad_images():
+    with pytest.raises(ValueError, match="8-bit"):
+        cv.HoughLinesP(torch.full((1, 4, 4), 256.0), 1, 0.1, 1)
+    with pytest.raises(ValueError, match="single-channel"):
+        cv.HoughLinesP(torch.zeros(1, 3, 4, 4), 1, 0.1, 1)
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="8-bit values"):
         cv.GaussianBlur(torch.full((1, 4, 4), 300.0), (3, 3), 0)

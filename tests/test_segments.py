@@ -112,6 +112,10 @@ def test_diagonal_and_vertical_lines_equal_opencv(device):
     got = _segments_both(edges[None], device, **options)[0]
     assert len(expected) == 4
     assert _as_set(got) == _as_set(expected)
+    # and with the end points in the order cv2's walk gives them (bottom first below 90 degrees)
+    walked = _segments_both(edges[None], device, opencv_end_order=True, **options)[0]
+    assert {tuple(s) for s in walked.tolist()} == {tuple(s) for s in expected.tolist()}
+    assert {tuple(s) for s in walked.tolist()} != {tuple(s) for s in got.tolist()}
 
 
 # --------------------------------------------------------------------------------------------- real images
@@ -212,3 +216,5 @@ def test_bad_input_is_named():
         hough_segments(torch.zeros(8, 8), threshold=1)
     with pytest.raises(ValueError, match="rho"):
         hough_segments(edges, threshold=1, rho=0)
+    with pytest.raises(TypeError, match="opencv_end_order"):
+        hough_segments(edges, threshold=1, opencv_end_order=1)

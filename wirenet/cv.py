@@ -3,8 +3,13 @@
 Each function takes ``src`` as a torch tensor ``(B, 1, H, W)`` or ``(B, H, W)`` holding 8-bit
 values (uint8, or a floating dtype with integer values in [0, 255]) and returns a tensor of the
 same layout and dtype, equal bit for bit to the cv2 function applied to each image. Line outputs
-are lists with one tensor per image, in OpenCV 5's layout (``(N, 2)``, ``(N, 3)``) and empty
-``(0, k)`` tensors where cv2 returns ``None``.
+are lists with one tensor per image, in OpenCV 5's layout (``(N, 2)``, ``(N, 3)``, ``(N, 4)``) and
+empty ``(0, k)`` tensors where cv2 returns ``None``.
+
+The one exception is :func:`HoughLinesP`: ``cv2.HoughLinesP`` visits the edge pixels in a
+pseudo-random order that decides its answer, so no batched algorithm reproduces it bit for bit;
+wirenet's deterministic version gives cv2's segments on isolated straight lines and differs
+elsewhere by the amounts measured in its docstring.
 
 Only cv2's default border modes are offered (``BORDER_REFLECT_101`` for the filters,
 ``BORDER_REPLICATE`` inside Canny, ``BORDER_CONSTANT`` 0 for undistortion); ``ddepth`` must be
@@ -33,9 +38,11 @@ from wirenet.ops.canny import canny
 from wirenet.ops.filter2d import filter2d
 from wirenet.ops.gaussian_blur import gaussian_blur
 from wirenet.ops.hough import hough_lines
+from wirenet.ops.segments import hough_segments
 from wirenet.ops.undistort import undistort as _undistort
 
-__all__ = ["GaussianBlur", "filter2D", "Canny", "HoughLines", "HoughLinesWithAccumulator", "undistort"]
+__all__ = ["GaussianBlur", "filter2D", "Canny", "HoughLines", "HoughLinesWithAccumulator", "HoughLinesP",
+           "undistort"]
 
 
 def _prepare(src: torch.Tensor, name: str = "src") -> tuple[torch.Tensor, bool]:
@@ -93,6 +100,90 @@ def HoughLinesWithAccumulator(image: torch.Tensor, rho: float, theta: float, thr
     batch, _ = _prepare(image, "image")
     return hough_lines(batch, rho, theta, threshold, min_theta=min_theta, max_theta=max_theta,
                        use_edgeval=use_edgeval)
+
+
+def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
+                minLineLength: float = 0, maxLineGap: float = 0) -> list[torch.Tensor]:
+    """``cv2.HoughLinesP`` per image, deterministic: NOT bit-exact (cv2's answer is randomised).
+
+    Non-zero pixels are edge points. The segments come from
+    :func:`wirenet.ops.segments.hough_segments` (every edge pixel goes to the strongest line
+    through it; see its Notes), with cv2's parameter rules: ``minLineLength`` and ``maxLineGap``
+    rounded half to even (``cvRound``), a ``threshold`` of 0 acting as 1, and each segment's end
+    points in the order cv2's walk reports them. Segments are ordered by their line's votes;
+    cv2's order is its visiting order.
+
+    Args:
+        image: ``(B, 1, H, W)`` or ``(B, H, W)`` tensor of 8-bit values (an edge map).
+        rho: distance resolution in pixels (> 0).
+        theta: angle resolution in radians (> 0).
+        threshold: accumulator votes a line needs (an integer >= 0).
+        minLineLength: keep a segment when ``|x2 - x1|`` or ``|y2 - y1|`` is at least this (>= 0).
+        maxLineGap: a segment goes on over at most this many empty steps (>= 0).
+
+    Returns:
+        Per image an ``(N, 4)`` int32 tensor ``x1, y1, x2, y2`` (OpenCV 5's layout) on the
+        image's device; ``(0, 4)`` where cv2 returns ``None``.
+
+    Raises:
+        ValueError: a bad image or a parameter out of range, named in the message.
+
+    Notes:
+        Measured against the installed cv2 (5.1), segment sets compared with their end points in
+        order (300 random maps each, 20-120 px sides, ``rho=1``, ``theta=pi/180``, ``threshold``
+        3-19, ``minLineLength`` 0-24, ``maxLineGap`` 0-3):
+
+        - one vertical 1-px line: identical on 300 of 300. cv2's answer does not depend on its
+          order there: every pixel it visits votes for the line's angle-0 cell, other cells get
+          subsets of those votes, and ties go to the first angle. ``tests/test_cv.py`` asserts
+          it (holes the gap rule bridges included); two such lines can already differ, when
+          cv2's partial votes favour a slanted cell through both;
+        - one horizontal line: 84.7 %; one 45-degree line: 81.3 %; one 135-degree line: 78.3 %.
+          cv2 walks the first cell whose partial count reaches ``threshold``, and for these a
+          neighbouring angle ties or leads (ties go to the smallest angle), so its walk leaves
+          the line and cuts or drops the segment; every pixel here goes to its line's full cell;
+        - one line at any angle (``cv2.line``): 48.3 %; one to three such lines: 28.3 %; one to
+          three vertical or horizontal lines: 84.3 %;
+        - random sparse edges (0.5-5 % of the pixels) plus one to three lines: 25.7 %; the edge
+          pixels on cv2's segments within 1 px of ours: 0.734 on average, the converse 0.660;
+          3.24 segments per map from cv2, 3.61 from this.
+
+        On photographs' edges (``cv2.Canny(img, 50, 150)``, ``threshold=30, minLineLength=20,
+        maxLineGap=3``) the same two coverages, with cv2 against itself after toggling one
+        corner pixel (another point count, so another visiting order) in brackets: camera
+        0.61 / 0.56 (0.59 / 0.56), coins 0.56 / 0.62 (0.62 / 0.65), text 0.84 / 0.78
+        (0.77 / 0.76), astronaut 0.46 / 0.51 (0.45 / 0.47), page 0.92 / 0.83 (0.81 / 0.83);
+        segment counts cv2 vs this 310 / 295, 148 / 140, 58 / 64, 147 / 141, 167 / 201. That is,
+        where cv2 depends on its order this is about as far from it as cv2 is from itself.
+
+    Example:
+        >>> import cv2, numpy as np, torch
+        >>> edges = np.zeros((2, 40, 60), np.uint8)
+        >>> edges[1, 5:35, 10] = edges[1, 0:20, 40] = 255  # two vertical lines in the second image
+        >>> [s.tolist() for s in HoughLinesP(torch.from_numpy(edges), 1, np.pi / 180, 10, minLineLength=10)]
+        [[], [[10, 34, 10, 5], [40, 19, 40, 0]]]
+        >>> sorted(cv2.HoughLinesP(edges[1], 1, np.pi / 180, 10, minLineLength=10).tolist())
+        [[10, 34, 10, 5], [40, 19, 40, 0]]
+    """
+    rho = _positive(rho, "rho")
+    theta = _positive(theta, "theta")
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not math.isfinite(threshold) \
+            or threshold != int(threshold) or threshold < 0:
+        raise ValueError(f"threshold must be an integer >= 0, got {threshold!r}")
+    lengths = []
+    for name, value in (("minLineLength", minLineLength), ("maxLineGap", maxLineGap)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        lengths.append(round(value))  # cvRound: half to even, as Python's round
+    batch, _ = _prepare(image, "image")
+    return hough_segments(batch, rho=rho, theta=theta, threshold=max(1, int(threshold)),
+                          min_line_length=lengths[0], max_line_gap=lengths[1], opencv_end_order=True)
+
+
+def _positive(value, name: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+        raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    return float(value)
 
 
 def undistort(src: torch.Tensor, cameraMatrix, distCoeffs, newCameraMatrix=None) -> torch.Tensor:  # noqa: N803

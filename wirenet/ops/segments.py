@@ -132,7 +132,7 @@ def _runs(key: torch.Tensor, step: torch.Tensor, max_line_gap: int):
 def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math.pi / 180, threshold: int,
                    min_line_length: int = 0, max_line_gap: int = 0, min_theta: float = 0.0,
                    max_theta: float = math.pi, thetas: torch.Tensor | None = None,
-                   iterations: int = 4) -> list[torch.Tensor]:
+                   iterations: int = 4, opencv_end_order: bool = False) -> list[torch.Tensor]:
     """Line segments of a batch of edge maps, with ``cv2.HoughLinesP``'s parameters.
 
     Args:
@@ -147,11 +147,16 @@ def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math
         thetas: explicit angles instead (e.g. :func:`vertical_band`, the fast path for
             near-vertical lines); then ``theta``, ``min_theta``, ``max_theta`` are unused.
         iterations: at most this many rounds of vote updates (step 4 of the Notes); 1 skips them.
+        opencv_end_order: give each segment's end points in the order ``cv2.HoughLinesP`` walks
+            them: ``(x1, y1)`` is the end in the direction ``(-sin, cos)`` of the line's angle
+            (so the bottom end of a steep line at an angle below 90 degrees, the top one
+            above, the left end of a flat line); else the first along the major axis.
 
     Returns:
         Per image an ``(N, 4)`` int32 tensor ``x1, y1, x2, y2`` on ``edges``' device. End points
         are edge pixels, ``(x1, y1)`` the one first along the line's major axis (top for a steep
-        line, left for a flat one); segments are ordered by their line's votes, then along it.
+        line, left for a flat one) unless ``opencv_end_order``; segments are ordered by their
+        line's votes, then along it.
 
     Raises:
         TypeError, ValueError: a bad edge map or parameters out of range (named in the message).
@@ -204,6 +209,8 @@ def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math
     min_line_length = _check_int(min_line_length, "min_line_length", 0)
     max_line_gap = _check_int(max_line_gap, "max_line_gap", 0)
     iterations = _check_int(iterations, "iterations", 1)
+    if not isinstance(opencv_end_order, bool):
+        raise TypeError(f"opencv_end_order must be a bool, got {opencv_end_order!r}")
     batch, _, height, width = edges.shape
     device = edges.device
     grid = hough_grid(height, width, rho=rho, theta=theta, min_theta=min_theta, max_theta=max_theta,
@@ -257,6 +264,12 @@ def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math
     first, last = first[accepted], last[accepted]
     image = pixels.image[owned[first]]
     steep = steep[first]
+    if opencv_end_order:
+        # OpenCV walks a steep line first towards +y when cos(theta) > 0, a flat one towards -x:
+        # the bottom end comes first for a steep line with cos > 0, else ours already is first.
+        row = (ranked[rank[first]] // num_rho) % num_theta
+        swap = steep & (grid.tab_cos[row] > 0)
+        first, last = torch.where(swap, last, first), torch.where(swap, first, last)
     coords = torch.where(steep[:, None], torch.stack([minor[first], step[first], minor[last], step[last]], 1),
                          torch.stack([step[first], minor[first], step[last], minor[last]], 1)).to(torch.int32)
     return [coords[image == b] for b in range(batch)]
@@ -274,13 +287,14 @@ class HoughSegments(nn.Module):
 
     def __init__(self, *, threshold: int, min_line_length: int = 0, max_line_gap: int = 0, rho: float = 1.0,
                  theta: float = math.pi / 180, min_theta: float = 0.0, max_theta: float = math.pi,
-                 thetas: torch.Tensor | None = None, iterations: int = 4) -> None:
+                 thetas: torch.Tensor | None = None, iterations: int = 4, opencv_end_order: bool = False) -> None:
         super().__init__()
         self.options = dict(threshold=_check_int(threshold, "threshold", 1),
                             min_line_length=_check_int(min_line_length, "min_line_length", 0),
                             max_line_gap=_check_int(max_line_gap, "max_line_gap", 0), rho=rho, theta=theta,
                             min_theta=min_theta, max_theta=max_theta,
-                            iterations=_check_int(iterations, "iterations", 1))
+                            iterations=_check_int(iterations, "iterations", 1),
+                            opencv_end_order=bool(opencv_end_order))
         self.register_buffer("thetas", None if thetas is None else torch.as_tensor(thetas, dtype=torch.float64))
 
     def forward(self, edges: torch.Tensor) -> list[torch.Tensor]:
