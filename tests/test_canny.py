@@ -361,6 +361,76 @@ def test_exact_forward_keeps_values_and_gives_threshold_gradients():
         assert count(20, 80) < count(20, 60) and count(35, 60) < count(20, 60)
 
 
+@pytest.mark.parametrize("low,high", [(1, 100), (100, 200), (300, 600)])
+def test_threshold_gradients_follow_the_edge_count(low, high):
+    """d(edge count)/d(threshold) on a realistic image (camera, 512 x 512, blurred 5 x 5): finite,
+    negative (raising a threshold removes edges) and not negligible: at least 1e-6 of the edge
+    count per threshold unit (the former surrogate gave -6.8e-4 for ``high`` at (300, 600), with
+    1125 edges, and exactly 0 in float32 at thresholds in the thousands). For ``high`` it is
+    within a factor 2 of the finite difference over +-10 % of ``high`` (measured ratio
+    0.87-1.16 on these three pairs): hysteresis drops a whole chain when ``high`` passes its
+    largest magnitude, and the surrogate counts the chain's pixels."""
+    x = torch.from_numpy(cv2.GaussianBlur(_grey("camera"), (5, 5), 0))[None, None].float()
+    lo = torch.tensor(float(low), dtype=torch.float64, requires_grad=True)
+    hi = torch.tensor(float(high), dtype=torch.float64, requires_grad=True)
+    edges = canny(x, lo, hi) / 255
+    assert np.array_equal((edges.detach()[0, 0].numpy() * 255).astype(np.uint8),
+                          _reference_opencv_canny(x[0, 0].numpy().astype(np.uint8), low, high))
+    count = edges.sum()
+    count.backward()
+    for grad in (lo.grad, hi.grad):
+        assert bool(torch.isfinite(grad)) and grad.item() < 0
+        assert abs(grad.item()) > 1e-6 * count.item()
+    with torch.no_grad():
+        finite_difference = ((canny(x, low, 1.1 * high) - canny(x, low, 0.9 * high)).sum().item()
+                             / 255 / (0.2 * high))
+    assert finite_difference < 0
+    assert 0.5 < hi.grad.item() / finite_difference < 2.0
+
+
+def test_temperature_options():
+    """``temperature`` is absolute (as before, the same for every image); by default the width is
+    ``max(relative_temperature * high, 1)`` per image, which is what the gradients show."""
+    x = _camera_crop()
+    highs = torch.tensor([60.0, 200.0], dtype=torch.float64)
+
+    def grads(**kwargs):
+        lo = torch.tensor(20.0, dtype=torch.float64, requires_grad=True)
+        hi = highs.clone().requires_grad_(True)
+        canny(torch.cat([x, x]), lo, hi, **kwargs).sum().backward()
+        return hi.grad
+
+    default = grads()
+    assert torch.equal(default, grads(relative_temperature=canny_module.DEFAULT_RELATIVE_TEMPERATURE))
+    # image by image, the default is an absolute width of 0.05 * high
+    for b, high in enumerate(highs.tolist()):
+        hi = torch.tensor(high, dtype=torch.float64, requires_grad=True)
+        canny(x, 20.0, hi, temperature=0.05 * high).sum().backward()
+        assert torch.allclose(hi.grad, default[b], rtol=1e-12)
+    assert not torch.allclose(grads(temperature=2.0), default)
+    module = Canny(20.0, 60.0, temperature=3.0)
+    assert module.temperature == 3.0 and Canny(20.0, 60.0).temperature is None
+    for kwargs in ({"temperature": -1.0}, {"relative_temperature": 0.0}, {"relative_temperature": None},
+                   {"temperature": float("inf")}):
+        with pytest.raises(ValueError, match=next(iter(kwargs))):
+            canny(x, 20, 60, **kwargs)
+        with pytest.raises(ValueError, match=next(iter(kwargs))):
+            Canny(20.0, 60.0, **kwargs)
+
+
+def test_soft_path_gradcheck_with_relative_temperature():
+    """In soft mode the default width follows ``high``; the gradient includes that dependence."""
+    rng = np.random.default_rng(1)
+    x = torch.from_numpy(rng.uniform(0, 255, (1, 1, 5, 6))).requires_grad_(True)
+    low = torch.tensor(20.0, dtype=torch.float64, requires_grad=True)
+    high = torch.tensor(80.0, dtype=torch.float64, requires_grad=True)
+
+    for l2 in (False, True):
+        def fn(x, low, high, l2=l2):
+            return canny(x, low, high, soft=True, l2_gradient=l2, soft_iterations=3)  # width 0.05 * 80
+        assert torch.autograd.gradcheck(fn, (x, low, high), eps=1e-6, atol=1e-5, rtol=1e-3)
+
+
 def test_soft_mode_gradients_point_the_right_way():
     x = _camera_crop(torch.float32).requires_grad_(True)
     module = Canny(20.0, 60.0, soft=True, temperature=4.0)

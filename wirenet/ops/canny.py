@@ -2,13 +2,15 @@
 
 The exact path is integer arithmetic throughout (OpenCV's int16 Sobel values, magnitudes and
 the sector test held in int32) followed by a parallel connected-component hysteresis; the
-forward pass equals OpenCV's output bit for bit. Gradients reach the input and both thresholds through a smooth
-surrogate (sigmoid-smoothed thresholds with a temperature) attached by the straight-through
-trick, and ``soft=True`` gives the fully smooth relaxation for training.
+forward pass equals OpenCV's output bit for bit. Gradients reach the input and both thresholds
+through a smooth surrogate (sigmoid-smoothed thresholds on each pixel's hysteresis component, their
+width relative to the high threshold) attached by the straight-through trick, and ``soft=True``
+gives the fully smooth relaxation for training.
 """
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import torch
@@ -358,16 +360,21 @@ def _connect(parent: torch.Tensor, eu: torch.Tensor, ev: torch.Tensor) -> dict:
     return {"rounds": rounds, "jumps": jumps}
 
 
-def _hysteresis_from_code(code: torch.Tensor) -> tuple[torch.Tensor, dict]:
-    """Link code ``(B, 1, H, W)`` -> bool edges: candidates connected to a strong pixel."""
+def _component_roots(code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, dict]:
+    """Link code ``(B, 1, H, W)`` -> the candidates' flat indices ``pix`` (row-major) and the
+    root of each one's 8-connected component, with the stats.
+
+    Components holding a strong pixel all hang from the virtual root 0; the others keep a root
+    of their own (a node number ``>= 1``). Without strong bits in ``code`` every component has
+    its own root: a labelling of the candidates (labels unique across the batch).
+    """
     W = code.shape[-1]
     flat = code.reshape(-1)
     pix = torch.nonzero(flat).squeeze(1)  # row-major candidates: node k + 1 is pix[k]
     n = pix.numel()
     stats = {"nodes": n, "edges": 0, "rounds": 0, "jumps": 0}
-    out = torch.zeros(flat.shape, dtype=torch.bool, device=code.device)
     if n == 0:
-        return out.view(code.shape), stats
+        return pix, pix, stats
     c = flat.index_select(0, pix)
     node = torch.arange(1, n + 1, device=pix.device)
     # Horizontal runs become stars at once: each node hangs from its run's first node, and a
@@ -388,7 +395,13 @@ def _hysteresis_from_code(code: torch.Tensor) -> tuple[torch.Tensor, dict]:
     stats["edges"] = int(eu.numel())
     stats.update(_connect(parent, eu, ev))
     # Every node hangs from its run's first node, which now points at its final root.
-    root = parent.index_select(0, parent.narrow(0, 1, n))
+    return pix, parent.index_select(0, parent.narrow(0, 1, n)), stats
+
+
+def _hysteresis_from_code(code: torch.Tensor) -> tuple[torch.Tensor, dict]:
+    """Link code ``(B, 1, H, W)`` -> bool edges: candidates connected to a strong pixel."""
+    pix, root, stats = _component_roots(code)
+    out = torch.zeros(code.numel(), dtype=torch.bool, device=code.device)
     out[pix] = root == 0
     return out.view(code.shape), stats
 
@@ -639,16 +652,44 @@ def _canny_soft(x, low_t, high_t, ksize, l2, temperature, soft_iterations, eps):
     return reach
 
 
+#: Default sigmoid width of the smoothed thresholds, as a fraction of the high threshold.
+DEFAULT_RELATIVE_TEMPERATURE = 0.05
+
 #: Sharpness of the soft sector assignment (softmax over cos(2 (angle - sector))).
 _SECTOR_SHARPNESS = 6.0
 
 
-def _canny_surrogate(x, edges, low_t, high_t, ksize, l2, temperature, eps):
+def _check_temperatures(temperature, relative_temperature) -> None:
+    for name, value, optional in (("temperature", temperature, True),
+                                  ("relative_temperature", relative_temperature, False)):
+        if value is None and optional:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be a finite positive number{' or None' if optional else ''}, "
+                             f"got {value!r}")
+
+
+def _width(temperature: float | None, relative_temperature: float, high_t: torch.Tensor) -> torch.Tensor:
+    """The sigmoid width per image, ``(B, 1, 1, 1)``: ``temperature`` when given, else
+    ``max(relative_temperature * high, 1)`` (differentiable in ``high``; at least one
+    magnitude unit, as the exact magnitudes are integers and a narrower sigmoid is a step)."""
+    if temperature is not None:
+        return torch.full_like(high_t, float(temperature))
+    return (relative_temperature * high_t).clamp(min=1.0)
+
+
+def _canny_surrogate(x, low_t, high_t, low_i, ksize, l2, width, eps):
     """Smooth stand-in whose gradient the exact forward borrows (straight-through).
 
-    ``edge ~ nms * (s_high + (1 - s_high) * s_low * near)`` with the exact NMS mask, sigmoid
-    thresholds on the float gradient norm, and ``near`` = the exact edges dilated by one pixel
-    (so a pixel just below ``low`` beside an edge still feels ``low``).
+    ``edge ~ nms * sigmoid((g - low) / T) * sigmoid((M - high) / T)`` with the exact NMS mask,
+    the float gradient norm ``g``, and ``M`` the largest ``g`` of the pixel's component of exact
+    candidates (NMS survivors with ``m > low``): hysteresis keeps a component exactly when its
+    largest magnitude is above ``high``, so raising ``high`` past ``M`` removes the whole
+    component, and the gradient in ``high`` counts its pixels. A pixel that is not a candidate
+    takes the largest ``M`` of its 8 neighbours' components (or its own ``g``, if larger): below
+    ``low`` beside a chain, lowering ``low`` would join it to that chain. ``width`` is held
+    constant (detached): it is the smoothing's scale, not part of the edge model.
     """
     dx, dy = _sobel_pair(x, ksize)
     g = _smooth_norm(dx, dy, l2, eps)
@@ -656,11 +697,17 @@ def _canny_surrogate(x, edges, low_t, high_t, ksize, l2, temperature, eps):
         gi = dx.round().to(torch.int32), dy.round().to(torch.int32)
         if ksize == 7:
             gi = _round_half_even_div16(gi[0]).to(torch.int32), _round_half_even_div16(gi[1]).to(torch.int32)
-        nms = _nms_keep(gradient_magnitude(*gi, l2_gradient=l2), *gi).to(x.dtype)
-        near = F.max_pool2d(edges.to(x.dtype), 3, stride=1, padding=1)
-    s_high = torch.sigmoid((g - high_t) / temperature)
-    s_low = torch.sigmoid((g - low_t) / temperature)
-    return nms * (s_high + (1 - s_high) * s_low * near)
+        magnitude = gradient_magnitude(*gi, l2_gradient=l2)
+        nms = _nms_keep(magnitude, *gi)
+        candidates = nms & (magnitude > low_i)
+        pix, root, _ = _component_roots(_link_code(candidates, torch.zeros_like(candidates)))
+    flat = g.reshape(-1)
+    largest = flat.new_zeros(pix.numel() + 1).scatter_reduce(0, root, flat[pix], reduce="amax", include_self=False)
+    on_candidates = torch.zeros_like(flat).index_put((pix,), largest[root]).view_as(g)
+    beside = F.max_pool2d(on_candidates, 3, stride=1, padding=1)
+    peak = torch.where(candidates, on_candidates, torch.maximum(g, beside))
+    width = width.detach()
+    return nms.to(x.dtype) * torch.sigmoid((g - low_t) / width) * torch.sigmoid((peak - high_t) / width)
 
 
 def canny(
@@ -671,7 +718,8 @@ def canny(
     aperture_size: int = 3,
     l2_gradient: bool = False,
     exact: bool = True,
-    temperature: float = 2.0,
+    temperature: float | None = None,
+    relative_temperature: float = DEFAULT_RELATIVE_TEMPERATURE,
     soft: bool = False,
     soft_iterations: int = 8,
     use_compile: bool | None = None,
@@ -680,8 +728,9 @@ def canny(
 
     No blur is applied (as in OpenCV). In exact mode the forward pass is OpenCV's, bit for bit;
     when the input or a threshold requires grad, the gradient is that of a smooth surrogate
-    (sigmoid-smoothed thresholds on the float gradient norm, exact NMS mask) attached with the
-    straight-through trick, so values stay exactly 0/255. ``soft=True`` returns the fully smooth
+    (sigmoid-smoothed thresholds on the float gradient norm, exact NMS mask, each pixel's
+    hysteresis component, see Notes) attached with the straight-through trick, so values stay
+    exactly 0/255. ``soft=True`` returns the fully smooth
     relaxation instead (soft sector NMS, sigmoid thresholds, noisy-OR hysteresis propagation).
 
     Args:
@@ -692,8 +741,11 @@ def canny(
         aperture_size: Sobel size, 3, 5 or 7.
         l2_gradient: use the L2 norm (OpenCV compares ``dx^2 + dy^2`` with squared thresholds).
         exact: exact OpenCV forward (``False`` is the same as ``soft=True``).
-        temperature: sigmoid temperature of the smoothed thresholds, in gradient-magnitude units
-            (the thresholds' units); smaller is sharper.
+        temperature: sigmoid width ``T`` of the smoothed thresholds in gradient-magnitude units
+            (the thresholds' units; smaller is sharper), the same for every image. ``None``
+            (the default): ``T = max(relative_temperature * high, 1)`` per image.
+        relative_temperature: ``T`` as a fraction of the (larger) threshold when
+            ``temperature`` is ``None``; it keeps the gradient alive at any threshold scale.
         soft: fully smooth relaxation (forward no longer equals OpenCV; any float input).
         soft_iterations: propagation steps of the soft hysteresis.
         use_compile: use the ``torch.compile`` dense kernel: ``None`` picks it for images of
@@ -712,6 +764,26 @@ def canny(
         :func:`non_max_suppression` and :func:`hysteresis` (8-connected, bounded number of
         parallel rounds).
 
+        Gradients in exact mode: the surrogate is
+        ``nms * sigmoid((g - low) / T) * sigmoid((M - high) / T)``, ``g`` the float gradient
+        norm (L1, or L2 not squared, in the thresholds' units), ``M`` the largest ``g`` of the
+        pixel's 8-connected component of candidates (its neighbours' for a pixel that is not
+        one): hysteresis keeps a component exactly when ``M > high``, so raising ``high`` past
+        ``M`` removes all of it. ``T`` is held constant in the backward pass. The earlier
+        surrogate, ``nms * (s_high + (1 - s_high) * s_low * near)`` with a fixed ``T = 2``,
+        gave ``high`` a say only at pixels neither on nor beside an edge (``1 - s_low * near``
+        is 0 there), and its sigmoid's slope falls as ``e^-k`` at ``k T`` from the threshold
+        (0 in float32 once the magnitudes are hundreds of ``T`` away). Measured, d(edge count)/d(high): the finite difference over +-10 % of ``high``
+        vs the old surrogate vs this one with the default ``T``, float32, images blurred 5 x 5
+        (skimage camera 512 x 512; astronaut, grey, resized to 2000 x 1500): camera ``(1, 100)``
+        -140 vs -3.3 vs -152; ``(100, 200)`` -9.0 vs -0.29 vs -10.4; ``(300, 600)`` -7.3 vs
+        -7e-4 vs -6.3; astronaut ``(1, 100)`` -462 vs -32 vs -480; ``(100, 200)`` -155 vs -3.1
+        vs -148. The gradient in ``low`` has the right sign but is smaller than the finite
+        difference (camera ``(20, 60)``: -107 vs -302; ``(100, 200)``: -7.4 vs -20): raising
+        ``low`` also cuts chains apart, which the surrogate does not model.
+        In soft mode ``T`` follows ``high`` differentiably (the soft output is a smooth
+        function of both thresholds; ``torch.autograd.gradcheck`` holds).
+
     References:
         J. Canny, "A Computational Approach to Edge Detection", IEEE TPAMI 8(6), 1986.
         OpenCV ``modules/imgproc/src/canny.cpp``.
@@ -723,8 +795,7 @@ def canny(
     """
     check_image_batch(image)
     aperture_size = _check_ksize(aperture_size, "aperture_size", (3, 5, 7))
-    if not isinstance(temperature, (int, float)) or isinstance(temperature, bool) or not temperature > 0:
-        raise ValueError(f"temperature must be a positive number, got {temperature!r}")
+    _check_temperatures(temperature, relative_temperature)
     if isinstance(soft_iterations, bool) or not isinstance(soft_iterations, int) or soft_iterations < 0:
         raise ValueError(f"soft_iterations must be a non-negative int, got {soft_iterations!r}")
     batch = image.shape[0]
@@ -735,8 +806,8 @@ def canny(
         x = image.to(out_dtype)
         low_t, high_t = _threshold_view(low, batch, x), _threshold_view(high, batch, x)
         low_t, high_t = torch.minimum(low_t, high_t), torch.maximum(low_t, high_t)
-        return 255 * _canny_soft(x, low_t, high_t, aperture_size, l2_gradient, float(temperature),
-                                 soft_iterations, eps)
+        width = _width(temperature, relative_temperature, high_t)
+        return 255 * _canny_soft(x, low_t, high_t, aperture_size, l2_gradient, width, soft_iterations, eps)
     check_8bit_values(image)
     with torch.no_grad():
         edges = _canny_exact(image, lo, hi, aperture_size, l2_gradient, use_compile)
@@ -747,7 +818,9 @@ def canny(
         x = image.to(out_dtype)
         low_t, high_t = _threshold_view(low, batch, x), _threshold_view(high, batch, x)
         low_t, high_t = torch.minimum(low_t, high_t), torch.maximum(low_t, high_t)
-        sur = 255 * _canny_surrogate(x, edges, low_t, high_t, aperture_size, l2_gradient, float(temperature), eps)
+        low_i, _ = _integer_thresholds(lo, hi, aperture_size, l2_gradient)
+        width = _width(temperature, relative_temperature, high_t)
+        sur = 255 * _canny_surrogate(x, low_t, high_t, low_i, aperture_size, l2_gradient, width, eps)
         out = out + (sur - sur.detach())
     return out
 
@@ -758,7 +831,8 @@ class Canny(nn.Module):
     Args:
         low: initial first threshold (OpenCV's ``threshold1``).
         high: initial second threshold (``threshold2``).
-        aperture_size, l2_gradient, exact, temperature, soft, soft_iterations: as in :func:`canny`.
+        aperture_size, l2_gradient, exact, temperature, relative_temperature, soft,
+            soft_iterations: as in :func:`canny`.
         learnable: make ``low`` and ``high`` ``nn.Parameter`` s (else buffers). Both are kept in
             float64, like OpenCV's double thresholds, so that the floor rule sees the same value.
 
@@ -770,8 +844,9 @@ class Canny(nn.Module):
     """
 
     def __init__(self, low: float = 1.0, high: float = 100.0, *, aperture_size: int = 3,
-                 l2_gradient: bool = False, exact: bool = True, temperature: float = 2.0,
-                 soft: bool = False, soft_iterations: int = 8, learnable: bool = True) -> None:
+                 l2_gradient: bool = False, exact: bool = True, temperature: float | None = None,
+                 relative_temperature: float = DEFAULT_RELATIVE_TEMPERATURE, soft: bool = False,
+                 soft_iterations: int = 8, learnable: bool = True) -> None:
         super().__init__()
         for name, value in (("low", low), ("high", high)):
             t = torch.tensor(float(value), dtype=torch.float64)
@@ -782,14 +857,17 @@ class Canny(nn.Module):
         self.aperture_size = _check_ksize(aperture_size, "aperture_size", (3, 5, 7))
         self.l2_gradient = bool(l2_gradient)
         self.exact = bool(exact)
-        self.temperature = float(temperature)
+        _check_temperatures(temperature, relative_temperature)
+        self.temperature = None if temperature is None else float(temperature)
+        self.relative_temperature = float(relative_temperature)
         self.soft = bool(soft)
         self.soft_iterations = int(soft_iterations)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return canny(image, self.low, self.high, aperture_size=self.aperture_size,
                      l2_gradient=self.l2_gradient, exact=self.exact, temperature=self.temperature,
-                     soft=self.soft, soft_iterations=self.soft_iterations)
+                     relative_temperature=self.relative_temperature, soft=self.soft,
+                     soft_iterations=self.soft_iterations)
 
     def extra_repr(self) -> str:
         return (f"low={self.low.item():g}, high={self.high.item():g}, aperture_size={self.aperture_size}, "
