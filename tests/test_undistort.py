@@ -576,3 +576,56 @@ def test_compiled_kernel_matches_eager():
     compiled = undistort(batch, cam, compile=True)
     assert torch.equal(compiled, undistort(batch, cam, compile=False))
     assert np.array_equal(compiled[:, 0].to(torch.uint8).numpy(), _reference_opencv_undistort(images, cam, None))
+
+
+# ----------------------------------------------------------------------------- the valid region
+
+
+PINCUSHION = CameraModel(fx=700.0, fy=700.0, cx=399.5, cy=299.5, k1=0.1, width=800, height=600, name="pincushion")
+
+
+def _reference_opencv_invalid(camera: CameraModel, width: int, height: int) -> np.ndarray:
+    """The pixels :func:`wirenet.reference.valid_roi` calls invalid: ``cv2.undistort`` of white is not 255."""
+    white = np.full((height, width), 255, np.uint8)
+    return cv2.undistort(white, camera.K, camera.dist_coeffs) != 255
+
+
+def _valid_region_case(camera: CameraModel, width: int, height: int):
+    from wirenet import reference
+
+    camera = camera.for_image(width, height)
+    white = torch.full((1, 1, height, width), 255, dtype=torch.uint8)
+    invalid = undistort(white, camera, dtype=torch.uint8)[0, 0].numpy() != 255
+    np.testing.assert_array_equal(invalid, _reference_opencv_invalid(camera, width, height))
+    _, roi = get_optimal_new_camera_matrix(camera, 0.0)
+    _, expected_roi = cv2.getOptimalNewCameraMatrix(camera.K, camera.dist_coeffs, (width, height), 0.0)
+    assert tuple(roi) == tuple(expected_roi)
+    return reference.valid_roi(camera, width, height), tuple(roi)
+
+
+_SIZES = [(2000, 1500), (1000, 750), (1001, 751), (333, 250), (640, 479)]
+
+
+@pytest.mark.parametrize("name", PRESETS)
+@pytest.mark.parametrize("size", _SIZES + [pytest.param((4000, 3000), marks=pytest.mark.slow)])
+def test_valid_roi_is_not_the_optimal_matrix_roi(name, size):
+    """Why the pipeline's crop cannot come from ``getOptimalNewCameraMatrix``: its ROI is the valid
+    region of an image undistorted with the *new* matrix it returns, ``(w - 1, h - 1)`` wide for
+    ``alpha = 0`` (OpenCV maps the inner rectangle onto ``out_w - 1`` pixel widths), while
+    :func:`wirenet.reference.valid_roi` is the valid region of ``cv2.undistort(img, K, D)`` with
+    the same ``K``. Measured on C1-C4 at these sizes (4000 x 3000 and 0.5, 0.25, odd sizes):
+    ``valid_roi`` is the whole frame, the alpha-0 ROI (torch, equal to cv2's) one pixel short on
+    both sides. What the torch engine has exactly is ``valid_roi``'s input: wirenet's undistort
+    of a white frame equals cv2's bit for bit, so its validity mask is the same."""
+    width, height = size
+    valid, optimal = _valid_region_case(CameraModel.preset(name), width, height)
+    assert valid == (0, 0, width, height)
+    assert optimal == (0, 0, width - 1, height - 1)
+
+
+def test_valid_roi_with_black_corners_is_not_any_optimal_matrix_roi():
+    """Pincushion distortion (k1 > 0) blackens the corners: ``valid_roi`` crops them, (18, 14, 764,
+    572) here, while the alpha-0 and alpha-1 ROIs are (0, 0, 799, 599) and (6, 8, 787, 583)."""
+    valid, optimal = _valid_region_case(PINCUSHION, 800, 600)
+    assert valid == (18, 14, 764, 572) and optimal == (0, 0, 799, 599)
+    assert tuple(get_optimal_new_camera_matrix(PINCUSHION, 1.0)[1]) == (6, 8, 787, 583)
