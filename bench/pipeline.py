@@ -72,7 +72,12 @@ def worker(args: argparse.Namespace) -> None:
 
         sync = lambda: None  # noqa: E731
     else:
-        pipeline = build_pipeline(args.preset, VIEW, camera, device=device)
+        if args.preset == "cnn":  # the learned front-end (weights untrained: its speed does not depend on them)
+            from wirenet.learn import build_learnable
+
+            pipeline = build_learnable("gch", VIEW, camera, frontend="cnn", device=device).eval()
+        else:
+            pipeline = build_pipeline(args.preset, VIEW, camera, device=device)
         batches = [torch.from_numpy(frames[i:i + args.batch]).to(device) for i in range(0, len(frames), args.batch)]
         sync = (lambda: torch.cuda.synchronize()) if device.type == "cuda" else (lambda: None)  # noqa: E731
 
@@ -101,7 +106,9 @@ def worker(args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", nargs="+", default=["4000x3000"], help="WxH, 4:3 (e.g. 1000x750)")
-    parser.add_argument("--presets", nargs="+", default=list(paper.METHODS), choices=paper.METHODS)
+    parser.add_argument("--presets", nargs="+", default=list(paper.METHODS), choices=list(paper.METHODS) + ["cnn"],
+                        help="the paper's methods, and cnn: wirenet.frontends' CNN front-end with the soft "
+                             "vote head of wirenet.learn (no OpenCV run; its ratio is against the last opencv run)")
     parser.add_argument("--images", type=int, default=2, help="frames per run (the same for every impl)")
     parser.add_argument("--batches", nargs="+", type=int, default=[2], help="torch batch sizes")
     parser.add_argument("--device", default="cpu")
@@ -124,6 +131,7 @@ def main() -> None:
         if not torch.cuda.is_available():
             raise SystemExit(f"--device {args.device}: CUDA is not available on this machine")
     records = []
+    opencv_ms = None  # the cnn rows compare with the opencv run before them
     print(f"{'preset':6s} {'size':>10s} {'impl':>10s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s} "
           f"{'peak MB':>8s} {'first ms':>9s}")
     with tempfile.TemporaryDirectory() as folder:
@@ -131,8 +139,9 @@ def main() -> None:
             width, height = map(int, size.lower().split("x"))
             frames = render(width, height, args.images, Path(folder))
             for preset in args.presets:
-                runs = [("opencv", 1)] + [(f"torch-{args.device.split(':')[0]}", b) for b in args.batches]
-                opencv_ms = None
+                runs = [("opencv", 1)] * (preset != "cnn") + [(f"torch-{args.device.split(':')[0]}", b)
+                                                              for b in args.batches]
+                opencv_ms = None if preset != "cnn" else opencv_ms
                 for impl, batch in runs:
                     command = [sys.executable, __file__, "--worker", "--impl", impl, "--preset", preset,
                                "--batch", str(batch), "--frames", str(frames), "--device", args.device,

@@ -1,0 +1,232 @@
+"""wirenet.learn: the trainable pipeline, its loss, projection, checkpoints, params files, ``detect --params``."""
+
+import csv
+import json
+import math
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from wirenet import learn
+from wirenet.camera import CameraModel
+from wirenet.cli import main
+
+W, H = 64, 48
+
+
+@pytest.fixture(autouse=True)
+def _eager(monkeypatch):
+    monkeypatch.setenv("WIRENET_COMPILE", "0")
+
+
+def _frame(x: int | None, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    image = rng.normal(100, 4, (H, W)).clip(0, 255)
+    if x is not None:
+        image[:, x] += 140  # a bright vertical line, one pixel wide (edges above Canny's 100 after the blur)
+    return image.astype(np.uint8)
+
+
+def _labelled(folder, xs, *, view="RtoR"):
+    """A labelled folder: VIEW/NNN.png and labels.csv (blank x: no wire)."""
+    (folder / view).mkdir(parents=True, exist_ok=True)
+    rows = []
+    for k, x in enumerate(xs):
+        name = f"{view}/{k:03d}.png"
+        cv2.imwrite(str(folder / name), _frame(x, k))
+        rows.append({"file": name, "x": "" if x is None else f"{x:.1f}"})
+    with open(folder / "labels.csv", "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=["file", "x"])
+        writer.writeheader()
+        writer.writerows(rows)
+    return folder
+
+
+def _camera():
+    return CameraModel(fx=80.0, fy=80.0, cx=(W - 1) / 2, cy=(H - 1) / 2, width=W, height=H)
+
+
+def _batch(xs):
+    images = torch.from_numpy(np.stack([_frame(x, k) for k, x in enumerate(xs)]))[:, None]
+    return images, torch.tensor([math.nan if x is None else float(x) for x in xs], dtype=torch.float64)
+
+
+def _loss(pipe, images, truth):
+    out, acc, grid, frame = learn.forward_parts(pipe, images)
+    return learn.detection_loss(out, acc, grid, frame, truth, pipe.head.min_votes_at(frame.width))[0]
+
+
+@pytest.mark.parametrize("preset", ["gch", "gsch", "fch"])
+def test_one_step_lowers_the_loss_on_a_fixed_batch(preset):
+    pipe = learn.build_learnable(preset, "RtoR", _camera())
+    learn._freeze_fixed(pipe)
+    images, truth = _batch([20, 41, None, 30])
+    optimizer = learn._optimizer(pipe, 0.2)
+    before = _loss(pipe, images, truth)
+    optimizer.zero_grad()
+    before.backward()
+    optimizer.step()
+    learn.project_(pipe)
+    with torch.no_grad():
+        after = _loss(pipe, images, truth)
+    assert float(after) < float(before.detach())
+
+
+@pytest.mark.parametrize("preset", ["gch", "gsch", "gech", "fch"])
+def test_values_stay_in_their_ranges_after_any_step(preset):
+    pipe = learn.build_learnable(preset, "RtoR", _camera())
+    learn._freeze_fixed(pipe)
+    images, truth = _batch([20, None])
+    optimizer = learn._optimizer(pipe, 500.0)  # absurd steps: only the projection keeps the values valid
+    for _ in range(3):
+        optimizer.zero_grad()
+        _loss(pipe, images, truth).backward()
+        optimizer.step()
+        learn.project_(pipe)
+        values = learn.get_values(pipe)
+        for key, (lo, hi) in learn.RANGES.items():
+            if key in values:
+                assert lo <= values[key] <= hi, key
+        assert values["canny_low"] <= values["canny_high"]
+        if "blur_ksize" in values:
+            assert values["blur_ksize"] % 2 == 1
+        if "fourier_radius" in values:
+            assert values["fourier_radius"] > 0
+
+
+def test_projection_repairs_swapped_thresholds_and_out_of_range_values():
+    pipe = learn.build_learnable("fch", "RtoR", _camera())
+    learn.set_values_(pipe, {"canny_low": 80.0, "canny_high": 20.0, "fourier_radius": -3.0, "band_deg": 40.0,
+                             "temperature": 1e-9})
+    values = learn.get_values(learn.project_(pipe))
+    assert values["canny_low"] == values["canny_high"] == 50.0
+    assert values["fourier_radius"] == 1.0 and values["band_deg"] == learn.MAX_BAND_DEG
+    assert values["temperature"] == pytest.approx(0.01)
+
+
+def test_band_mask_is_exact_forward_and_has_a_gradient():
+    votes = learn.BandVotes(band_deg=2.0)
+    edges = torch.zeros(1, 1, 30, 40)
+    edges[0, 0, :, 10] = 255
+    acc, _ = votes(edges, learn.Frame(30, 40))
+    kept = votes.deviation_deg <= 2.0 + 1e-9
+    assert bool((acc[0, ~kept] == 0).all()) and bool((acc[0, kept].sum(1) > 0).all())
+    acc.sum().backward()
+    assert votes.band_deg.grad is not None and float(votes.band_deg.grad) != 0
+
+
+def test_resume_continues_where_it_stopped(tmp_path):
+    train_dir = _labelled(tmp_path / "train", [20, 33, None, 41])
+    val_dir = _labelled(tmp_path / "val", [25, None])
+    options = {"preset": "gch", "epochs": 3, "patience": 5, "batch_size": 2, "progress": False, "log": lambda m: None,
+               "plot": None}
+    whole = learn.train(train_dir, val_dir, out=tmp_path / "whole.json", **options)
+    assert learn.train(train_dir, val_dir, out=tmp_path / "part.json", stop_after_epochs=1, **options) == {}
+    assert (tmp_path / "part.json.ckpt.pt").exists() and not (tmp_path / "part.json").exists()
+    resumed = learn.train(train_dir, val_dir, out=tmp_path / "part.json", **options)
+    assert resumed["views"] == whole["views"]
+    strip = [{k: h[k] for k in ("epoch", "train_loss", "val_rate", "val_loss")}
+             for h in resumed["training"]["RtoR"]["history"]]
+    assert strip == whole["training"]["RtoR"]["history"]
+    assert len(strip) == 4  # epoch 0 (hand-set) and three epochs
+    assert resumed["training"]["RtoR"]["evaluations"] == whole["training"]["RtoR"]["evaluations"] == 12
+
+
+def test_a_checkpoint_of_another_configuration_is_refused(tmp_path):
+    train_dir = _labelled(tmp_path / "train", [20, None])
+    options = {"epochs": 2, "progress": False, "log": lambda m: None, "plot": None}
+    learn.train(train_dir, train_dir, out=tmp_path / "p.json", preset="gch", stop_after_epochs=1, **options)
+    with pytest.raises(ValueError, match="another configuration"):
+        learn.train(train_dir, train_dir, out=tmp_path / "p.json", preset="fch", **options)
+
+
+def test_random_search_has_the_same_budget_and_starts_from_the_hand_set_values(tmp_path):
+    train_dir = _labelled(tmp_path / "train", [20, 33, None])
+    result = learn.train(train_dir, train_dir, out=tmp_path / "r.json", search="random", epochs=2, progress=False,
+                         log=lambda m: None, plot=None)
+    info = result["training"]["RtoR"]
+    assert info["evaluations"] == 2 * 3 and len(info["history"]) == 3
+    assert result["name"] == "gch-random"
+
+
+def test_params_json_round_trip(tmp_path):
+    pipe = learn.build_learnable("gsch", "LtoL", _camera())
+    learn.set_values_(pipe, {"canny_low": 12.5, "canny_high": 77.0, "sharpen_amount": 0.7, "blur_sigma": 0.9})
+    params = {"format": learn.PARAMS_FORMAT, "name": "mine", "preset": "gsch", "frontend": "paper",
+              "views": {"LtoL": learn.get_values(pipe)}}
+    learn.save_params(tmp_path / "p.json", params)
+    assert json.loads((tmp_path / "p.json").read_text()) == params  # plain, readable JSON
+    loaded = learn.load_params(tmp_path / "p.json")
+    assert loaded == params
+    again = learn.build_learnable("gsch", "LtoL", _camera(), values=loaded["views"]["LtoL"])
+    assert learn.get_values(again) == pytest.approx(learn.get_values(pipe))
+
+
+def _params_file(path, **values):
+    entry = {"blur_ksize": 5, "blur_sigma": 1.1, "canny_low": 1.0, "canny_high": 100.0, "band_deg": 5.0,
+             "min_votes": 100.0, "temperature": 0.1}
+    entry.update(values)
+    learn.save_params(path, {"format": learn.PARAMS_FORMAT, "name": "gch-test", "preset": "gch", "frontend": "paper",
+                             "views": {"RtoR": entry}})
+    return path
+
+
+def test_detect_params_uses_them(tmp_path, capsys):
+    images = _labelled(tmp_path / "images", [20, 33])
+    camera = tmp_path / "camera.json"
+    camera.write_text(json.dumps({"fx": 80.0, "fy": 80.0, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
+                                  "k1": 0, "k2": 0, "p1": 0, "p2": 0, "k3": 0, "width": W, "height": H}))
+    rows = {}
+    for name, min_votes in (("easy", 100.0), ("strict", 1e5)):
+        params = _params_file(tmp_path / f"{name}.json", min_votes=min_votes)
+        out = tmp_path / f"{name}.csv"
+        assert main(["detect", str(images), "--params", str(params), "--camera", str(camera), "--out", str(out),
+                     "--no-progress"]) == 0
+        with open(out, newline="") as handle:
+            rows[name] = list(csv.DictReader(handle))
+    assert [r["preset"] for r in rows["easy"]] == ["gch-test", "gch-test"]
+    assert [r["found"] for r in rows["easy"]] == ["true", "true"]
+    assert [abs(float(r["x"]) - x) < 1.0 for r, x in zip(rows["easy"], (20, 33))] == [True, True]
+    assert [r["found"] for r in rows["strict"]] == ["false", "false"]  # the file's threshold was used
+
+
+@pytest.mark.parametrize("change, key", [
+    ({"canny_high": -5.0}, "views.RtoR.canny_high"),
+    ({"canny_low": 90.0, "canny_high": 80.0}, "views.RtoR.canny_low"),
+    ({"blur_ksize": 4}, "views.RtoR.blur_ksize"),
+    ({"cany_low": 3.0}, "views.RtoR.cany_low"),
+])
+def test_a_bad_params_file_names_the_file_and_the_key(tmp_path, capsys, change, key):
+    good = _params_file(tmp_path / "good.json")
+    params = json.loads(good.read_text())
+    params["views"]["RtoR"].update(change)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(params))
+    with pytest.raises(ValueError, match=f"bad.json: {key}"):
+        learn.load_params(bad)
+    with pytest.raises(SystemExit) as exit_info:
+        main(["detect", str(tmp_path), "--params", str(bad), "--out", str(tmp_path / "r.csv")])
+    assert exit_info.value.code == 2
+    assert str(bad) in capsys.readouterr().err
+
+
+def test_a_params_file_that_is_not_json_or_misses_keys(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text("{not json")
+    with pytest.raises(ValueError, match="p.json: not JSON"):
+        learn.load_params(path)
+    path.write_text(json.dumps({"format": learn.PARAMS_FORMAT, "preset": "gch"}))
+    with pytest.raises(ValueError, match="p.json: views"):
+        learn.load_params(path)
+    with pytest.raises(ValueError, match="missing.json: cannot read"):
+        learn.load_params(tmp_path / "missing.json")
+
+
+def test_load_labelled_names_a_missing_image(tmp_path):
+    folder = _labelled(tmp_path / "d", [20])
+    with open(folder / "labels.csv", "a") as handle:
+        handle.write("RtoR/999.png,12\n")
+    with pytest.raises(ValueError, match="999.png: no such image file"):
+        learn.load_labelled(folder)
