@@ -33,6 +33,13 @@ def _positive_int(text: str) -> int:
     return value
 
 
+def _non_negative_int(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be 0 or a positive integer, got {text}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     from wirenet.detect import DEFAULT_PRESET, ENGINES, PRESETS
 
@@ -66,6 +73,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"detector preset (default: {DEFAULT_PRESET})")
     detect.add_argument("--view", choices=paper.VIEWS,
                         help="use this view's paper parameters for every file (default: from the folder, else RtoR)")
+    detect.add_argument("--params", type=Path,
+                        help="a params file of wirenet learn: run its learnt pipeline (torch; --preset unused)")
     detect.add_argument("--engine", choices=ENGINES, default="torch",
                         help="torch (batched, CPU or CUDA) or opencv (the paper's pipeline, image by image); "
                              "default torch")
@@ -76,6 +85,15 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
     detect.add_argument("--batch-size", type=_positive_int, default=8,
                         help="images per engine call; their rows are made durable together (default 8)")
+    detect.add_argument("--workers", type=_non_negative_int, default=None,
+                        help="processes decoding images while the detector runs (default: one per core, 1 to 4; "
+                             "0 decodes in the main process)")
+    detect.add_argument("--overlays", type=Path, metavar="DIR",
+                        help="write pictures of detections here: the frame with the detected line, a zoom on it, "
+                             "and the evidence the head used")
+    detect.add_argument("--overlay-which", default="missed", metavar="missed|all|GLOB",
+                        help="which images get an overlay: missed (no wire found; default), all, or a glob "
+                             "pattern on the path such as '*session3/LtoR/*'")
     detect.add_argument("--no-progress", action="store_true")
 
     evaluate = sub.add_parser("evaluate", help="detection rate and error per view x session x method")
@@ -83,6 +101,48 @@ def build_parser() -> argparse.ArgumentParser:
                           help="one or more results CSVs, then the labels CSV (last)")
     evaluate.add_argument("--markdown", type=Path, help="also write the table as Markdown here")
     evaluate.add_argument("--csv", type=Path, help="also write one row per cell as CSV here")
+
+    report = sub.add_parser("report", help="an HTML or Markdown report of results CSVs: Table IX, plots, "
+                                           "error rows, worst images with overlays")
+    report.add_argument("files", nargs="+", metavar="CSV",
+                        help="results CSVs of wirenet detect and, optionally, the labels CSV: a CSV with the "
+                             "columns file,x and no path column is taken as the labels, wherever it stands")
+    report.add_argument("--labels", type=Path, help="the labels CSV (instead of listing it among the CSVs)")
+    report.add_argument("--out", required=True, type=Path,
+                        help="report.html (one self-contained file) or report.md (images in report_files/)")
+    report.add_argument("--overlays", type=int, default=12,
+                        help="worst images to draw as overlays when their files can be read (default 12; 0: none)")
+    report.add_argument("--worst", type=_positive_int, default=10,
+                        help="rows per method in each worst-images list (default 10)")
+    report.add_argument("--camera", help="C1|C2|C3|C4 or a camera JSON file for the overlays "
+                                         "(default: each row's camera column, else its view's camera)")
+    report.add_argument("--title", help="the report's title")
+
+    learn = sub.add_parser("learn", help="learn a preset's parameters (or a CNN front-end) from labelled images")
+    learn.add_argument("--train", required=True, type=Path, help="labelled folder: images and a labels.csv (file,x)")
+    learn.add_argument("--val", required=True, type=Path, help="labelled folder for the validation rate each epoch")
+    learn.add_argument("--preset", choices=paper.METHODS, default="gch", help="the paper's method to learn (default gch)")
+    learn.add_argument("--view", choices=paper.VIEWS, help="learn this view only (default: every view in --train)")
+    learn.add_argument("--out", required=True, type=Path,
+                       help="params JSON; its checkpoint OUT.ckpt.pt is resumed when present")
+    learn.add_argument("--search", choices=("gradient", "random"), default="gradient",
+                       help="gradient through the surrogates, or the random-search baseline with the same "
+                            "number of pipeline evaluations (default gradient)")
+    learn.add_argument("--frontend", choices=("paper", "cnn"), default="paper",
+                       help="the preset's front-end, or a small CNN (weights saved next to --out)")
+    learn.add_argument("--epochs", type=_positive_int, default=6,
+                       help="passes over --train (random search: candidates); default 6")
+    learn.add_argument("--patience", type=_positive_int, default=3,
+                       help="stop after this many epochs without a better validation rate (default 3)")
+    learn.add_argument("--batch-size", type=_positive_int, default=4)
+    learn.add_argument("--lr-scale", type=_positive_float, default=1.0, help="factor on every step size")
+    learn.add_argument("--seed", type=int, default=0)
+    learn.add_argument("--camera", help="C1|C2|C3|C4 or a camera JSON file (default: each view's camera)")
+    learn.add_argument("--plot", type=Path, help="loss and validation-rate plot (default OUT with .png; matplotlib)")
+    learn.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
+    learn.add_argument("--device", default="cpu")
+    learn.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
+    learn.add_argument("--no-progress", action="store_true")
     return parser
 
 
@@ -90,7 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return {"demo": _demo, "synth": _synth, "detect": _detect, "evaluate": _evaluate}[args.command](args, parser)
+        return {"demo": _demo, "synth": _synth, "detect": _detect, "evaluate": _evaluate,
+                "report": _report, "learn": _learn}[args.command](args, parser)
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
@@ -129,16 +190,27 @@ def _detect(args, parser) -> int:
         import torch
 
         torch.set_num_threads(args.threads)
+    preset = args.preset
+    if args.params is not None:
+        from wirenet.learn import load_params
+
+        try:
+            preset = load_params(args.params).get("name") or preset  # names the rows' preset column
+        except ValueError as exc:
+            return _fail(parser, str(exc))
     start = time.perf_counter()
     try:
-        summary = run_detect(args.paths, out=args.out, preset=args.preset, engine=args.engine, device=args.device,
-                             camera=camera, view=args.view, batch_size=args.batch_size,
-                             progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr))
+        summary = run_detect(args.paths, out=args.out, preset=preset, engine=args.engine, device=args.device,
+                             camera=camera, view=args.view, batch_size=args.batch_size, workers=args.workers,
+                             overlays=args.overlays, overlay_which=args.overlay_which,
+                             progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr),
+                             params=args.params)
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start
     print(f"{summary.files} files in {seconds:.1f} s ({summary.files / seconds if seconds else 0:.2f} img/s): "
-          f"{summary.found} found, {summary.errors} unreadable, {summary.skipped} already done -> {args.out}")
+          f"{summary.found} found, {summary.errors} unreadable, {summary.skipped} already done -> {args.out}"
+          + (f"; {summary.overlays} overlays in {args.overlays}" if args.overlays else ""))
     return 0
 
 
@@ -171,6 +243,52 @@ def _evaluate(args, parser) -> int:
             writer = csv.DictWriter(handle, fieldnames=metrics.CELL_COLUMNS)
             writer.writeheader()
             writer.writerows(metrics.cells_csv_rows(cells))
+    return 0
+
+
+def _report(args, parser) -> int:
+    from wirenet.camera import CameraError, CameraModel
+    from wirenet.report import ReportError, write_report
+
+    if args.overlays < 0:
+        return _fail(parser, f"--overlays must be 0 or more, got {args.overlays}")
+    try:
+        camera = CameraModel.resolve(args.camera) if args.camera else None
+    except CameraError as exc:
+        return _fail(parser, str(exc))
+    start = time.perf_counter()
+    try:
+        out = write_report(args.files, out=args.out, labels=args.labels, overlays=args.overlays, worst=args.worst,
+                           camera=camera, title=args.title)
+    except ReportError as exc:
+        return _fail(parser, str(exc))
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.2f} MB) in {time.perf_counter() - start:.1f} s")
+    return 0
+
+
+def _learn(args, parser) -> int:
+    import torch
+
+    from wirenet.camera import CameraError, CameraModel
+    from wirenet.learn import train
+
+    try:
+        camera = CameraModel.resolve(args.camera) if args.camera else None
+    except CameraError as exc:
+        return _fail(parser, str(exc))
+    torch.set_num_threads(args.threads)
+    try:
+        result = train(args.train, args.val, out=args.out, preset=args.preset, view=args.view,
+                       frontend=args.frontend, search=args.search, epochs=args.epochs, patience=args.patience,
+                       batch_size=args.batch_size, lr_scale=args.lr_scale, seed=args.seed, camera=camera,
+                       device=args.device, restart=args.restart, progress=not args.no_progress, plot=args.plot,
+                       log=lambda m: print(m, file=sys.stderr))
+    except ValueError as exc:
+        return _fail(parser, str(exc))
+    for view, info in result["training"].items():
+        print(f"{result['name']} {view}: validation rate {info['hand_set_val_rate']:.1f}% hand-set -> "
+              f"{info['val_rate']:.1f}% (epoch {info['best_epoch']}, {info['evaluations']} evaluations)")
+    print(f"wrote {args.out}")
     return 0
 
 

@@ -39,7 +39,9 @@ def iter_image_files(paths: Iterable[str | os.PathLike], *, on_empty_folder=None
 
     Args:
         paths: files and folders.
-        on_empty_folder: called with a folder that held no image file (default: nothing).
+        on_empty_folder: called with each folder that holds no image file and no subfolder (a
+            view folder that was never filled, say), and with a named folder that holds no image
+            file anywhere below it (default: nothing).
 
     Raises:
         DataError: a path that does not exist.
@@ -56,18 +58,25 @@ def iter_image_files(paths: Iterable[str | os.PathLike], *, on_empty_folder=None
                 yield path
             continue
         found = 0
-        for file in _walk_folder(path):
+        reported: list[Path] = []
+
+        def empty_leaf(folder: Path) -> None:
+            reported.append(folder)
+            if on_empty_folder is not None:
+                on_empty_folder(folder)
+
+        for file in _walk_folder(path, empty_leaf):
             key = os.path.realpath(file)
             if key in seen_files:
                 continue
             seen_files.add(key)
             found += 1
             yield file
-        if found == 0 and on_empty_folder is not None:
+        if found == 0 and on_empty_folder is not None and path not in reported:
             on_empty_folder(path)
 
 
-def _walk_folder(root: Path) -> Iterator[Path]:
+def _walk_folder(root: Path, on_empty_leaf) -> Iterator[Path]:
     visited: set[str] = set()
     stack = [root]
     while stack:
@@ -81,6 +90,7 @@ def _walk_folder(root: Path) -> Iterator[Path]:
         except OSError:
             continue  # unreadable folder: nothing in it can be listed, let alone read
         subfolders = []
+        images = 0
         for entry in entries:
             try:
                 is_dir = entry.is_dir()  # follows symlinks
@@ -89,7 +99,10 @@ def _walk_folder(root: Path) -> Iterator[Path]:
             if is_dir:
                 subfolders.append(Path(entry.path))
             elif os.path.splitext(entry.name)[1].lower() in IMAGE_EXTENSIONS:
+                images += 1
                 yield Path(entry.path)
+        if not images and not subfolders:
+            on_empty_leaf(folder)
         stack.extend(reversed(subfolders))  # depth first, in name order
 
 

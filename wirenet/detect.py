@@ -5,6 +5,12 @@ folder it lies in, else the paper's RtoR values), pick the camera (``--camera``,
 camera from the paper), match the camera to the image size (scaled or refused). Consecutive files
 of one size, view and camera form a batch for the engine; its rows are made durable together.
 A file that cannot be used gets a row with ``error`` set; the run goes on.
+
+Files are decoded in ``torch.utils.data`` worker processes while the engine runs, in the order of
+the file list; an engine may also do its first, data-reducing step there (the plumb detector's row
+blocks: 16x less data to hand over). At most ``workers x 2`` decoded images are in flight, so
+memory does not grow with the dataset. A worker that dies (a decoder crash) is replaced; the file
+it was on gets an error row.
 """
 
 from __future__ import annotations
@@ -14,6 +20,8 @@ from dataclasses import dataclass, field
 from typing import Callable, Sequence
 
 import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
 from tqdm.auto import tqdm
 
 from wirenet import paper, reference
@@ -23,7 +31,7 @@ from wirenet.detection import Detection
 from wirenet.results import ResultsFile, format_row
 
 __all__ = ["PRESETS", "ENGINES", "DEFAULT_PRESET", "DEFAULT_VIEW", "RunSummary", "Engine", "make_engine",
-           "run_detect"]
+           "run_detect", "default_workers"]
 
 #: ``wirenet`` is the project's own detector (:mod:`wirenet.plumb`); the others are the paper's.
 PRESETS: tuple[str, ...] = ("wirenet",) + paper.METHODS
@@ -32,8 +40,10 @@ DEFAULT_PRESET = "wirenet"
 #: The paper's per-view parameters used when neither ``--view`` nor the folder names a view.
 DEFAULT_VIEW = "RtoR"
 
-#: ``(images of one size, their camera, their view) -> one Detection per image``
-Engine = Callable[[list[np.ndarray], CameraModel, str], list[Detection]]
+#: ``(images of one size, their camera, their view) -> one Detection per image``. The images are
+#: ``(H, W)`` uint8 arrays, or, for an engine with a ``prepare(image: (H, W) uint8 tensor)`` method,
+#: what ``prepare`` made of each image in the decode workers.
+Engine = Callable[[list, CameraModel, str], list[Detection]]
 
 
 @dataclass
@@ -42,16 +52,26 @@ class RunSummary:
     skipped: int = 0
     found: int = 0
     errors: int = 0
+    overlays: int = 0
     empty_folders: list[str] = field(default_factory=list)
 
 
-def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu") -> Engine:
+def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
+                params: str | os.PathLike | None = None) -> Engine:
     """The batched detector of ``preset`` on ``engine``.
 
     ``opencv`` runs :mod:`wirenet.reference` image by image (the paper's presets only);
     ``torch`` runs the plumb-line detector (``wirenet``) or the paper's pipeline in torch
-    (:mod:`wirenet.pipeline`) on whole batches, on ``device``.
+    (:mod:`wirenet.pipeline`) on whole batches, on ``device``. ``params``, a file from
+    ``wirenet learn``, runs its learnt pipeline instead (:func:`wirenet.learn.params_engine`;
+    torch only, ``preset`` unused).
     """
+    if params is not None:
+        if engine != "torch":
+            raise ValueError(f"--params runs on --engine torch, not {engine!r}")
+        from wirenet.learn import params_engine
+
+        return params_engine(params, device=device)
     if preset not in PRESETS:
         raise ValueError(f"--preset {preset!r}: choose one of {', '.join(PRESETS)}")
     if engine not in ENGINES:
@@ -67,17 +87,10 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu") -> E
             return [reference.detect(image, camera, params) for image in images]
 
         return run_opencv
-    import torch
-
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device}: CUDA is not available on this machine")
     if preset == "wirenet":
-        from wirenet.plumb import detect_plumb
-
-        def run_plumb(images, camera, view):
-            return detect_plumb(torch.from_numpy(np.stack(images)).to(device), camera)
-
-        return run_plumb
+        return PlumbEngine(device)
     try:
         from wirenet.pipeline import build_pipeline, detect_batch
     except ImportError:  # the torch pipeline of the paper's presets is not part of this build
@@ -95,10 +108,165 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu") -> E
     return run_pipeline
 
 
+class PlumbEngine:
+    """The plumb-line detector as an engine whose row blocks are made in the decode workers.
+
+    ``prepare`` (in a worker) averages the rows in blocks, :func:`wirenet.plumb.row_blocks`;
+    calling the engine runs :func:`wirenet.plumb.plumb_line_from_blocks` on a batch of them. The
+    answers are bit-identical to :func:`wirenet.plumb.detect_plumb` on the whole images.
+    """
+
+    def __init__(self, device: str = "cpu") -> None:
+        from wirenet.plumb import PlumbParams
+
+        self.device, self.params = device, PlumbParams()
+
+    def prepare(self, image: torch.Tensor) -> tuple[torch.Tensor, int]:
+        from wirenet.plumb import row_blocks
+
+        return row_blocks(image[None, None], params=self.params)[0], image.shape[0]
+
+    def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str) -> list[Detection]:
+        from wirenet.plumb import plumb_line_from_blocks
+
+        means = torch.stack([m for m, _ in prepared]).to(self.device)
+        with torch.no_grad():
+            out = plumb_line_from_blocks(means, height=prepared[0][1], camera=camera, params=self.params)
+        return [Detection(bool(f), float(x) if f else None, float(z))
+                for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
+
+
+def default_workers() -> int:
+    """Decode processes for a run: one per core, 1 to 4 (on 2 cores, 2 workers beat 1 by 1.5x: see bench/full_run.py)."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+class _Decoded:
+    """What a decode worker hands over for one file: the engine's input, or why there is none."""
+
+    __slots__ = ("index", "item", "width", "height", "error")
+
+    def __init__(self, index: int, item=None, width: int | None = None, height: int | None = None,
+                 error: str = "") -> None:
+        self.index, self.item, self.width, self.height, self.error = index, item, width, height, error
+
+
+class _DecodeFiles(Dataset):
+    """Decodes ``files[i]`` (and runs ``prepare`` on it); never raises, so a bad file cannot stop the loader."""
+
+    def __init__(self, files: Sequence[str], prepare: Callable | None) -> None:
+        self.files, self.prepare = files, prepare
+
+    def __len__(self) -> int:
+        return len(self.files)
+
+    def __getitem__(self, index: int) -> _Decoded:
+        path = self.files[index]
+        try:
+            image = read_gray(path)
+        except ImageError as exc:
+            return _Decoded(index, error=str(exc))
+        except Exception as exc:  # a decoder failure we did not foresee is that file's problem only
+            return _Decoded(index, error=f"{path}: cannot decode ({type(exc).__name__}: {exc})")
+        height, width = image.shape
+        item = torch.from_numpy(image)
+        if self.prepare is not None:
+            try:
+                item = self.prepare(item)
+            except Exception as exc:
+                return _Decoded(index, width=width, height=height,
+                                error=f"{path}: cannot prepare for detection ({type(exc).__name__}: {exc})")
+        else:
+            item = item.numpy()
+        return _Decoded(index, item, width, height)
+
+
+def _unbatched(item):
+    return item
+
+
+def _worker_init(_: int) -> None:
+    import cv2
+
+    cv2.setNumThreads(1)  # each worker decodes one image at a time; threads would fight the engine's
+
+
+def _worker_context():
+    """Workers start from a fresh interpreter, never a fork of this one.
+
+    A forked child inherits OpenCV's and OpenMP's thread pools mid-state, and the first OpenCV call
+    in it can hang for ever (seen with ``cv2.setNumThreads`` after the parent had run cv2).
+    ``forkserver`` forks from a clean server process that has imported this module once.
+    """
+    import multiprocessing
+
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        context = multiprocessing.get_context("forkserver")
+        context.set_forkserver_preload(["wirenet.detect"])  # effective if no forkserver runs yet
+        return context
+    return multiprocessing.get_context("spawn")
+
+
+def _worker_died(exc: RuntimeError) -> bool:
+    """The loader's words for a worker that crashed (as opposed to workers that cannot start).
+
+    The loader checks its workers every few seconds while it waits. (Its ``timeout`` option is
+    not used: with it, a crash would only be noticed when the timeout ran out.)
+    """
+    return "exited unexpectedly" in str(exc)
+
+
+def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], None]):
+    """Yield ``dataset[i]`` for every i in order, decoding ahead in ``workers`` processes.
+
+    A worker that dies raises in the loader; the run then goes on from the file it was
+    waiting for with one worker and nothing decoded ahead, so that a second failure points at
+    exactly one file, which gets an error row. Workers that cannot start at all (a script that
+    starts a run at import time, without ``if __name__ == "__main__":``) are given up for decoding
+    in this process.
+    """
+    start, careful = 0, False
+    while start < len(dataset):
+        n_workers = 0 if not workers else (1 if careful else workers)
+        loader = DataLoader(dataset, batch_size=None, sampler=range(start, len(dataset)), num_workers=n_workers,
+                            collate_fn=_unbatched, worker_init_fn=_worker_init if n_workers else None,
+                            multiprocessing_context=_worker_context() if n_workers else None,
+                            prefetch_factor=(1 if careful else 2) if n_workers else None)
+        try:
+            for decoded in loader:
+                yield decoded
+                start = decoded.index + 1
+                if careful:  # past the suspect file: back to decoding ahead
+                    careful = False
+                    break
+            else:
+                return
+        except RuntimeError as exc:
+            if not n_workers:
+                raise
+            path = dataset.files[start]
+            if not _worker_died(exc):
+                log(f"warning: decode workers could not start ({' '.join(str(exc).split())[:200]}); "
+                    f"decoding in this process instead")
+                workers, careful = 0, False
+            elif careful:  # it failed again with nothing else in flight: this file is the cause
+                log(f"warning: {path}: the decoder crashed on this file; it gets an error row")
+                yield _Decoded(start, error=f"{path}: the decoder crashed on this file ({exc})")
+                start += 1
+                careful = False
+            else:
+                log(f"warning: a decode worker failed near {path} ({exc}); retrying from there")
+                careful = True
+        finally:
+            del loader
+
+
 def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, preset: str = DEFAULT_PRESET,
                engine: str = "torch", device: str = "cpu", camera: CameraModel | None = None,
-               view: str | None = None, batch_size: int = 8, progress: bool = True,
-               log: Callable[[str], None] = print, detector: Engine | None = None) -> RunSummary:
+               view: str | None = None, batch_size: int = 8, workers: int | None = None, progress: bool = True,
+               overlays: str | os.PathLike | None = None, overlay_which: str = "missed",
+               log: Callable[[str], None] = print, detector: Engine | None = None,
+               params: str | os.PathLike | None = None) -> RunSummary:
     """Detect the wire in every image under ``paths`` and append one row per file to ``out``.
 
     Args:
@@ -108,32 +276,52 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
         camera: the camera for every file; ``None`` takes the camera of each file's view.
         view: the view whose paper parameters to use for every file; ``None`` reads it from the folders.
         batch_size: images per engine call; their rows are made durable together.
+        workers: decode processes (default :func:`default_workers`); 0 decodes in this process.
+        progress: a progress bar with images per second and the time left.
+        overlays: a folder for pictures of detections (:func:`wirenet.overlay.write_overlay`): the
+            frame with the detected line and the evidence the head used.
+        overlay_which: which images get one: ``"missed"`` (no wire found), ``"all"``, or a glob
+            pattern matched against the path (``"*session3/LtoR/*"``).
         detector: overrides the engine.
+        params: a ``wirenet learn`` params file to run (see :func:`make_engine`); ``preset`` then
+            only names the rows' ``preset`` column.
+
+    Rows are written in the order of the file list (folders depth first, names sorted), whatever
+    the number of workers.
 
     Raises:
         DataError: a path that does not exist, or no image file at all under ``paths``.
     """
     if view is not None and view not in paper.VIEWS:
         raise DataError(f"--view {view!r}: choose one of {', '.join(paper.VIEWS)}")
-    detector = detector or make_engine(preset, engine, device=device)
+    if workers is None:
+        workers = default_workers()
+    if int(workers) != workers or workers < 0:
+        raise ValueError(f"workers must be a non-negative integer, got {workers!r}")
+    detector = detector or make_engine(preset, engine, device=device, params=params)
     summary = RunSummary()
+    overlay_jobs: list[tuple[str, CameraModel, str]] = []  # the batch's images that may get an overlay
 
     def note_empty(folder) -> None:
         summary.empty_folders.append(str(folder))
         log(f"warning: {folder}: no image files ({', '.join(sorted(e[1:] for e in IMAGE_EXTENSIONS))}) in this folder")
 
-    files = list(iter_image_files(paths, on_empty_folder=note_empty))  # paths only, never pixels
+    files = [os.fspath(f) for f in iter_image_files(paths, on_empty_folder=note_empty)]  # paths only, never pixels
     if not files:
         raise DataError(f"no image files under {', '.join(map(str, paths))}")
     cameras: dict[tuple, CameraModel] = {}
     with ResultsFile(out) as results:
-        todo = [f for f in files if os.fspath(f) not in results.done]
+        todo = [f for f in files if f not in results.done]
         summary.skipped = len(files) - len(todo)
+        if not todo:
+            log(f"nothing to do: all {len(files)} files are already in {out}")
+            return summary
         if summary.skipped:
             log(f"resuming: {summary.skipped} of {len(files)} files already in {out}")
-        pending: list[tuple[str, np.ndarray, dict]] = []  # one batch: same size, view and camera
+        pending: list[tuple[str, object, dict]] = []  # one engine call: same size, view and camera
         rows: dict[str, dict[str, str]] = {}
         order: list[str] = []
+        bar = tqdm(total=len(todo), disable=not progress, unit="img", desc="detect", dynamic_ncols=True)
 
         def flush() -> None:
             if pending:
@@ -146,32 +334,62 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
                 summary.files += 1
                 summary.errors += bool(row["error"])
                 summary.found += row["found"] == "true"
+            if overlays is not None:  # after the rows are durable: a failed picture costs no row
+                found = {row["path"]: row for row in batch_rows}
+                for path, matched, file_view in overlay_jobs:
+                    summary.overlays += _overlay(overlays, overlay_which, found[path], matched, preset, file_view, log)
+                overlay_jobs.clear()
+            bar.update(len(batch_rows))
+            bar.set_postfix(found=summary.found, errors=summary.errors, refresh=False)
 
-        for file in tqdm(todo, disable=not progress, unit="img", desc="detect", dynamic_ncols=True):
-            path = os.fspath(file)
-            file_view = view or infer_view(file) or DEFAULT_VIEW
-            base = camera or CameraModel.preset(paper.VIEW_CAMERA[file_view])
-            extra = {"view": file_view, "camera": base.name, "preset": preset}
-            order.append(path)
-            try:
-                image = read_gray(file)
-                height, width = image.shape
-                extra.update(width=width, height=height)
-                key = (base, width, height)
-                matched = cameras.get(key) or cameras.setdefault(key, base.for_image(width, height))
-            except ImageError as exc:
-                rows[path] = format_row(path=path, error=str(exc), **extra)
-            except CameraError as exc:
-                rows[path] = format_row(path=path, error=f"{path}: {exc}", **extra)
-            else:
-                if pending and (pending[0][2]["camera_model"], pending[0][2]["view"]) != (matched, file_view):
-                    _run_batch(pending, detector, rows)  # another size, camera or view: its own engine call
-                    pending.clear()
-                pending.append((path, image, dict(extra, camera_model=matched)))
-            if len(order) >= batch_size:
-                flush()
-        flush()
+        dataset = _DecodeFiles(todo, getattr(detector, "prepare", None))
+        with bar:
+            for decoded in _decode_in_order(dataset, workers, log):
+                path = todo[decoded.index]
+                file_view = view or infer_view(path) or DEFAULT_VIEW
+                base = camera or CameraModel.preset(paper.VIEW_CAMERA[file_view])
+                extra = {"view": file_view, "camera": base.name, "preset": preset,
+                         "width": decoded.width, "height": decoded.height}
+                order.append(path)
+                try:
+                    if decoded.error:
+                        raise ImageError(decoded.error)
+                    key = (base, decoded.width, decoded.height)
+                    matched = cameras.get(key) or cameras.setdefault(key, base.for_image(decoded.width, decoded.height))
+                except ImageError as exc:
+                    rows[path] = format_row(path=path, error=str(exc), **extra)
+                except CameraError as exc:
+                    rows[path] = format_row(path=path, error=f"{path}: {exc}", **extra)
+                else:
+                    if pending and (pending[0][2]["camera_model"], pending[0][2]["view"]) != (matched, file_view):
+                        _run_batch(pending, detector, rows)  # another size, camera or view: its own engine call
+                        pending.clear()
+                    pending.append((path, decoded.item, dict(extra, camera_model=matched)))
+                    overlay_jobs.append((path, matched, file_view))
+                if len(order) >= batch_size:
+                    flush()
+            flush()
     return summary
+
+
+def _overlay(folder, which: str, row: dict, camera: CameraModel, preset: str, view: str,
+             log: Callable[[str], None]) -> int:
+    """Write the overlay of one result row when ``which`` selects it; 1 if written."""
+    import fnmatch
+
+    found = row["found"] == "true"
+    if row["error"] or not (which == "all" or (which == "missed" and not found)
+                            or (which not in ("all", "missed") and fnmatch.fnmatch(row["path"], which))):
+        return 0
+    from wirenet.overlay import write_overlay
+
+    detection = Detection(found, float(row["x"]) if found else None, float(row["score"]) if row["score"] else None)
+    try:
+        write_overlay(folder, row["path"], camera=camera, detection=detection, preset=preset, view=view)
+    except Exception as exc:  # a picture is a by-product: say so and go on
+        log(f"warning: {row['path']}: no overlay ({exc})")
+        return 0
+    return 1
 
 
 def _run_batch(pending, detector: Engine, rows: dict) -> None:
