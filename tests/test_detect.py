@@ -204,8 +204,30 @@ def _detect_command(twin, out) -> list[str]:
             "--workers", "1", "--no-progress"]
 
 
+def _children(pid: int) -> list[int]:
+    found = []
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            try:
+                with open(f"/proc/{entry.name}/stat") as handle:
+                    if int(handle.read().rsplit(")", 1)[1].split()[1]) == pid:
+                        found.append(int(entry.name))
+            except (OSError, ValueError, IndexError):
+                continue
+    return found
+
+
+def _alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def _kill_after(twin, out, rows_before_kill: int) -> None:
-    """Start ``wirenet detect`` and SIGKILL it once ``out`` holds that many data rows."""
+    """Start ``wirenet detect``, SIGKILL it once ``out`` holds that many data rows, and check that
+    its decode workers do not outlive it."""
     process = subprocess.Popen(_detect_command(twin, out), cwd=REPO, stdout=subprocess.DEVNULL,
                                stderr=subprocess.DEVNULL)
     deadline = time.monotonic() + 120
@@ -213,8 +235,13 @@ def _kill_after(twin, out, rows_before_kill: int) -> None:
         if out.exists() and out.read_bytes().count(b"\n") - 1 >= rows_before_kill:
             break
         time.sleep(0.01)
+    workers = _children(process.pid)
     process.send_signal(signal.SIGKILL)
     process.wait()
+    deadline = time.monotonic() + 30  # a worker checks on its parent every 5 s
+    while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [pid for pid in workers if _alive(pid)], "decode workers outlived the killed run"
 
 
 @pytest.mark.parametrize("rows_before_kill", [5])

@@ -192,18 +192,16 @@ def _worker_init(_: int) -> None:
 
 
 def _worker_context():
-    """Workers start from a fresh interpreter, never a fork of this one.
+    """Workers start as fresh interpreters (``spawn``), never as forks of this one.
 
-    A forked child inherits OpenCV's and OpenMP's thread pools mid-state, and the first OpenCV call
-    in it can hang for ever (seen with ``cv2.setNumThreads`` after the parent had run cv2).
-    ``forkserver`` forks from a clean server process that has imported this module once.
+    A forked child inherits OpenCV's and OpenMP's thread pools mid-state, and its first OpenCV call
+    can hang for ever (seen with ``cv2.setNumThreads`` after the parent had run cv2). ``forkserver``
+    avoids that but outlives a run killed by SIGKILL: its workers hold the server's liveness pipe
+    and watch their own parent, the server, so both wait for ever. A spawned worker's parent is
+    this process, and torch's worker loop exits when it is gone.
     """
     import multiprocessing
 
-    if "forkserver" in multiprocessing.get_all_start_methods():
-        context = multiprocessing.get_context("forkserver")
-        context.set_forkserver_preload(["wirenet.detect"])  # effective if no forkserver runs yet
-        return context
     return multiprocessing.get_context("spawn")
 
 
