@@ -165,6 +165,17 @@ def _fail(parser: argparse.ArgumentParser, message: str) -> int:
     return 2  # unreachable; parser.exit raises SystemExit
 
 
+def _camera_argument(args, parser):
+    """``--camera`` as a CameraModel (None when not given); a bad one ends the command with its reason."""
+    from wirenet.camera import CameraError, CameraModel
+
+
+    try:
+        return CameraModel.resolve(args.camera) if args.camera else None
+    except CameraError as exc:
+        return _fail(parser, str(exc))
+
+
 def _synth(args, parser) -> int:
     from wirenet.synth import render_twin
 
@@ -178,14 +189,10 @@ def _synth(args, parser) -> int:
 
 
 def _detect(args, parser) -> int:
-    from wirenet.camera import CameraError, CameraModel
     from wirenet.data import DataError
     from wirenet.detect import run_detect
 
-    try:
-        camera = CameraModel.resolve(args.camera) if args.camera else None
-    except CameraError as exc:
-        return _fail(parser, str(exc))
+    camera = _camera_argument(args, parser)
     if args.engine == "torch":
         import torch
 
@@ -247,15 +254,11 @@ def _evaluate(args, parser) -> int:
 
 
 def _report(args, parser) -> int:
-    from wirenet.camera import CameraError, CameraModel
     from wirenet.report import ReportError, write_report
 
     if args.overlays < 0:
         return _fail(parser, f"--overlays must be 0 or more, got {args.overlays}")
-    try:
-        camera = CameraModel.resolve(args.camera) if args.camera else None
-    except CameraError as exc:
-        return _fail(parser, str(exc))
+    camera = _camera_argument(args, parser)
     start = time.perf_counter()
     try:
         out = write_report(args.files, out=args.out, labels=args.labels, overlays=args.overlays, worst=args.worst,
@@ -269,13 +272,9 @@ def _report(args, parser) -> int:
 def _learn(args, parser) -> int:
     import torch
 
-    from wirenet.camera import CameraError, CameraModel
     from wirenet.learn import train
 
-    try:
-        camera = CameraModel.resolve(args.camera) if args.camera else None
-    except CameraError as exc:
-        return _fail(parser, str(exc))
+    camera = _camera_argument(args, parser)
     torch.set_num_threads(args.threads)
     try:
         result = train(args.train, args.val, out=args.out, preset=args.preset, view=args.view,
