@@ -137,7 +137,12 @@ class PlumbEngine:
 
 
 def default_workers() -> int:
-    """Decode processes for a run: one per core, 1 to 4 (on 2 cores, 2 workers beat 1 by 1.5x: see bench/full_run.py)."""
+    """Decode processes for a run: one per core, 1 to 4.
+
+    On 2 cores, 64 full-size twin JPEGs took 9.1 s decoded in-process, 8.8 s with one worker and
+    5.9 s with two: decoding (about 80 ms an image) is as slow as the detector, so it needs a core
+    of its own and the detector's waits are filled by the second worker.
+    """
     return max(1, min(4, os.cpu_count() or 1))
 
 
