@@ -134,6 +134,13 @@ def test_resume_continues_where_it_stopped(tmp_path):
     assert resumed["training"]["RtoR"]["evaluations"] == whole["training"]["RtoR"]["evaluations"] == 12
 
 
+def test_out_in_a_folder_not_made_yet(tmp_path):
+    train_dir = _labelled(tmp_path / "train", [20, None])
+    out = tmp_path / "runs" / "new" / "p.json"
+    learn.train(train_dir, train_dir, out=out, epochs=1, progress=False, log=lambda m: None, plot=None)
+    assert out.is_file() and out.with_name("p.json.ckpt.pt").is_file()
+
+
 def test_a_checkpoint_of_another_configuration_is_refused(tmp_path):
     train_dir = _labelled(tmp_path / "train", [20, None])
     options = {"epochs": 2, "progress": False, "log": lambda m: None, "plot": None}

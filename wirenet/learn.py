@@ -600,6 +600,10 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise ValueError(f"{name} must be a positive integer, got {value!r}")
     out = Path(out)
+    try:  # before any training: a checkpoint that cannot be written would lose an epoch's work
+        out.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {out}: cannot create its folder ({exc.strerror or exc})") from None
     train_samples = load_labelled(train_dir, view=view)
     val_samples = load_labelled(val_dir, view=view)
     views = sorted({s.view for s in train_samples}, key=paper.VIEWS.index)
