@@ -112,14 +112,14 @@ def reference_loop(argv: list[str]) -> None:
     cameras = {view: CameraModel.preset(paper.VIEW_CAMERA[view]) for view in paper.VIEWS}
     with open(args.out, "w", newline="", encoding="utf-8") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["path", "found", "x", "score", "error"])
+        writer.writerow(["path", "found", "x", "score", "error", "view", "preset"])  # as wirenet detect writes them
         for file in iter_image_files([args.root]):
             view = infer_view(file) or "RtoR"
             image = cv2.imread(str(file), cv2.IMREAD_GRAYSCALE)
             camera = cameras[view].for_image(image.shape[1], image.shape[0])
             d = reference.detect(image, camera, params[view])
             writer.writerow([os.fspath(file), "true" if d.found else "false", "" if d.x is None else f"{d.x:.4f}",
-                             "" if d.score is None else f"{d.score:.6g}", ""])
+                             "" if d.score is None else f"{d.score:.6g}", "", view, args.preset])
 
 
 def detection_rate(results: Path, labels: Path) -> float:
