@@ -1,4 +1,9 @@
 import csv
+import os
+import signal
+import subprocess
+import sys
+import time
 import math
 
 import cv2
@@ -298,3 +303,44 @@ def test_render_twin_rejects_bad_arguments(tmp_path, kwargs, match):
     with pytest.raises(ValueError, match=match):
         render_twin(tmp_path, progress=False, **kwargs)
     assert not (tmp_path / "labels.csv").exists()
+
+
+def _descendants(pid: int) -> set[int]:
+    parents: dict[int, int] = {}
+    for entry in os.scandir("/proc"):
+        if entry.name.isdigit():
+            try:
+                with open(f"/proc/{entry.name}/stat") as handle:
+                    parents[int(entry.name)] = int(handle.read().rsplit(")", 1)[1].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    found, frontier = set(), {pid}
+    while frontier:
+        frontier = {child for child, parent in parents.items() if parent in frontier} - found
+        found |= frontier
+    return found
+
+
+def _running(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_render_workers_do_not_outlive_a_killed_run(tmp_path):
+    command = [sys.executable, "-m", "wirenet", "synth", str(tmp_path / "twin"), "--scale", "0.25", "--per-cell", "40",
+               "--workers", "2", "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not list((tmp_path / "twin").rglob("*.jpg")):
+        time.sleep(0.05)
+    workers = _descendants(process.pid)
+    process.send_signal(signal.SIGKILL)
+    process.wait()
+    assert workers, "the run rendered without worker processes"
+    deadline = time.monotonic() + 20  # each worker looks for its parent every second
+    while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not [pid for pid in workers if _running(pid)], "render workers outlived the killed run"

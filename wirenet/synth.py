@@ -68,6 +68,8 @@ import functools
 import math
 import multiprocessing
 import os
+import threading
+import time
 from pathlib import Path
 from typing import Any, Iterable, NamedTuple, Sequence
 
@@ -857,8 +859,25 @@ def _render_chunk(tasks: Sequence[tuple[int, str, int]], out_dir: str, scale: fl
     return rows
 
 
-def _single_threaded_cv2() -> None:
+def _init_worker(parent: int) -> None:
     cv2.setNumThreads(1)  # one process per core already; nested thread pools only contend
+    threading.Thread(target=_exit_with, args=(parent,), daemon=True, name="parent-watch").start()
+
+
+def _exit_with(parent: int) -> None:
+    """End this worker when the process that started the pool is gone.
+
+    A pool's workers wait on their task queue for ever once their parent is killed (SIGKILL leaves
+    no chance to shut the pool down), and a forkserver's workers are not even its children.
+    """
+    while True:
+        time.sleep(1.0)
+        try:
+            os.kill(parent, 0)
+        except ProcessLookupError:
+            os._exit(1)
+        except PermissionError:  # the pid was reused by another user's process: the parent is gone
+            os._exit(1)
 
 
 def _pool_context() -> multiprocessing.context.BaseContext:
@@ -956,8 +975,8 @@ def render_twin(out_dir: str | os.PathLike, *, scale: float = 1.0, per_cell: int
                 rows += job(chunk)
                 bar.update(len(chunk))
         else:
-            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=_pool_context(),
-                                                        initializer=_single_threaded_cv2) as pool:
+            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_init_worker,
+                                                        initargs=(os.getpid(),)) as pool:
                 futures = {pool.submit(job, chunk): len(chunk) for chunk in _chunks(tasks, 8)}
                 for future in concurrent.futures.as_completed(futures):
                     rows += future.result()
