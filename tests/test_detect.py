@@ -275,3 +275,14 @@ def test_overlays_for_missed_all_or_chosen_images(tmp_path, which, expected):
     assert {stem for stem in ("blank", "wire") for name in written if f"_{stem}-wirenet-" in name} == expected
     for name in written:
         assert cv2.imread(str(folder / name)) is not None
+
+
+def test_images_of_two_sizes_under_a_camera_without_size_are_batched_apart(tmp_path):
+    for i, (width, height) in enumerate([(400, 300), (400, 300), (300, 200), (400, 300)]):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), _wire_image(width, height, x=150))
+    out = tmp_path / "r.csv"
+    run_detect([tmp_path], out=out, camera=CameraModel(fx=400.0, fy=400.0, cx=199.5, cy=149.5), workers=0,
+               batch_size=8, progress=False)
+    rows = _rows(out)
+    assert [r["error"] for r in rows] == [""] * 4
+    assert all(r["found"] == "true" and abs(float(r["x"]) - 150) < 0.5 for r in rows)

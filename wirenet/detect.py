@@ -364,10 +364,11 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
                 except CameraError as exc:
                     rows[path] = format_row(path=path, error=f"{path}: {exc}", **extra)
                 else:
-                    if pending and (pending[0][2]["camera_model"], pending[0][2]["view"]) != (matched, file_view):
+                    batch_key = (matched, file_view, decoded.width, decoded.height)
+                    if pending and pending[0][2]["batch_key"] != batch_key:
                         _run_batch(pending, detector, rows)  # another size, camera or view: its own engine call
                         pending.clear()
-                    pending.append((path, decoded.item, dict(extra, camera_model=matched)))
+                    pending.append((path, decoded.item, dict(extra, camera_model=matched, batch_key=batch_key)))
                     overlay_jobs.append((path, matched, file_view))
                 if len(order) >= batch_size:
                     flush()
@@ -402,10 +403,10 @@ def _run_batch(pending, detector: Engine, rows: dict) -> None:
         detections = detector(images, meta["camera_model"], meta["view"])
     except Exception as exc:  # a failure of the engine on one batch: error rows, the run goes on
         for path, _, extra in pending:
-            info = {k: v for k, v in extra.items() if k != "camera_model"}
+            info = {k: v for k, v in extra.items() if k not in ("camera_model", "batch_key")}
             rows[path] = format_row(path=path, error=f"{path}: detection failed ({type(exc).__name__}: {exc})",
                                     **info)
         return
     for (path, _, extra), detection in zip(pending, detections):
-        info = {k: v for k, v in extra.items() if k != "camera_model"}
+        info = {k: v for k, v in extra.items() if k not in ("camera_model", "batch_key")}
         rows[path] = format_row(path=path, found=detection.found, x=detection.x, score=detection.score, **info)
