@@ -285,3 +285,19 @@ def test_bad_input_is_named():
         detect_batch(pipe, np.zeros((1, 30, 90), np.uint8))
     with pytest.raises(TypeError, match="front_end"):
         Pipeline("canny", VoteAccumulator(), SoftArgmax(min_votes=1.0))
+
+
+@pytest.mark.parametrize("camera, width, height", [
+    (CameraModel(fx=800.0, fy=800.0, cx=399.5, cy=299.5, k1=0.1, width=800, height=600, name="pincushion"), 800, 600),
+    (CameraModel(fx=500.0, fy=520.0, cx=311.0, cy=233.0, k1=0.25, k2=0.05, p1=0.002, width=640, height=479), 640, 479),
+    (CameraModel.preset("C1"), 400, 300),
+    (CameraModel.preset("C4"), 1000, 750),
+])
+def test_the_torch_engines_valid_region_is_the_references(camera, width, height):
+    """The pipeline crops with torch's undistortion of a white frame, not cv2's: the same rectangle."""
+    from wirenet.pipeline import _roi
+
+    expected = reference.valid_roi(camera, width, height)
+    assert _roi(camera.for_image(width, height), True, width, height) == expected
+    if camera.k1 > 0:
+        assert expected[2] < width and expected[3] < height  # a real crop, not the whole frame

@@ -14,8 +14,8 @@ A :class:`Pipeline` is three modules:
 :func:`build_pipeline` makes the paper's four methods (``gch``, ``gsch``, ``gech``, ``fch``) for a
 view, with the parameters of :func:`wirenet.reference.paper_params` so that both engines share
 one source of truth; :func:`detect_batch` runs a pipeline on a batch of 8-bit images. Every
-computation on the images is torch; OpenCV is not called (only the valid-region rectangle of a
-camera, a property of the camera and the size, comes from :func:`wirenet.reference.valid_roi`).
+computation on the images is torch; OpenCV is not called (the valid region of a cropping camera is
+:func:`wirenet.reference.valid_roi`'s rule applied to torch's undistortion of a white frame).
 
 Example:
     >>> import numpy as np
@@ -47,7 +47,7 @@ from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen
 from wirenet.ops.gaussian_blur import GaussianBlur
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.segments import hough_segments, vertical_band
-from wirenet.ops.undistort import Undistort
+from wirenet.ops.undistort import Undistort, undistort
 
 __all__ = ["Pipeline", "PaperFrontEnd", "WidthScaledHighPass", "PaperSegments", "PaperAverage", "VoteAccumulator",
            "PaperVoteHead", "build_pipeline", "detect_batch", "PRESETS", "HEADS", "DEFAULT_BAND_DEG"]
@@ -68,9 +68,12 @@ _EDGE_PAIR_PX = 3.0
 
 @functools.lru_cache(maxsize=32)
 def _roi(camera: CameraModel | None, crop: bool, width: int, height: int) -> tuple[int, int, int, int]:
+    """:func:`wirenet.reference.valid_roi`, with torch's undistortion of the white frame (bit-exact to cv2's)."""
     if camera is None or not crop:
         return 0, 0, width, height
-    return reference.valid_roi(camera, width, height)
+    white = torch.full((1, 1, height, width), 255, dtype=torch.uint8)
+    invalid = undistort(white, camera.for_image(width, height))[0, 0] != 255
+    return reference.roi_of_valid_pixels(invalid.numpy(), name=camera.name)
 
 
 class WidthScaledHighPass(nn.Module):

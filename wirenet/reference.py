@@ -522,7 +522,17 @@ def valid_roi(camera: CameraModel, width: int, height: int) -> tuple[int, int, i
 @functools.lru_cache(maxsize=16)
 def _valid_roi(camera: CameraModel, width: int, height: int) -> tuple[int, int, int, int]:
     white = np.full((height, width), 255, np.uint8)
-    invalid = cv2.undistort(white, camera.K, camera.dist_coeffs) != 255
+    return roi_of_valid_pixels(cv2.undistort(white, camera.K, camera.dist_coeffs) != 255, name=camera.name)
+
+
+def roi_of_valid_pixels(invalid: np.ndarray, *, name: str | None = None) -> tuple[int, int, int, int]:
+    """The rectangle :func:`valid_roi` keeps, from the ``(H, W)`` bool mask of invalid pixels.
+
+    The mask is the undistorted all-white frame's pixels that are not 255 (any implementation of
+    ``cv2.undistort`` that is bit-exact gives the same rectangle: the torch engine feeds it
+    :func:`wirenet.ops.undistort.undistort`'s). See :func:`valid_roi`'s Notes for the rule.
+    """
+    height, width = invalid.shape
     if not invalid.any():
         return 0, 0, width, height
     table = np.zeros((height + 1, width + 1), np.int64)  # summed-area table of invalid pixels
@@ -538,7 +548,7 @@ def _valid_roi(camera: CameraModel, width: int, height: int) -> tuple[int, int, 
                      count(x0, y0, x1, y0 + 1) / cols, count(x0, y1 - 1, x1, y1) / cols)
         side = int(np.argmax(fractions))
         if fractions[side] == 0:
-            raise ValueError(f"camera {camera.name or '(unnamed)'}: the undistorted {width} x {height} frame has "
+            raise ValueError(f"camera {name or '(unnamed)'}: the undistorted {width} x {height} frame has "
                              f"invalid pixels away from its border; use crop_roi=False")
         if side == 0:
             x0 += 1
@@ -549,7 +559,7 @@ def _valid_roi(camera: CameraModel, width: int, height: int) -> tuple[int, int, 
         else:
             y1 -= 1
         if x0 >= x1 or y0 >= y1:
-            raise ValueError(f"camera {camera.name or '(unnamed)'}: no valid pixels in the undistorted "
+            raise ValueError(f"camera {name or '(unnamed)'}: no valid pixels in the undistorted "
                              f"{width} x {height} frame")
     # A side moved in early may have become movable out again once the others moved in: regrow.
     grown = True
