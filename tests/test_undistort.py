@@ -149,6 +149,31 @@ def test_undistort_random_cameras(data):
         scale_x, scale_y = data.draw(st.floats(0.5, 2)), data.draw(st.floats(0.5, 2))
         new_k = cam.K * np.array([[scale_x, 1, 1], [1, scale_y, 1], [1, 1, 1]])
         new_k[:2, 2] += [data.draw(st.floats(-5, 5)), data.draw(st.floats(-5, 5))]
+    batch = torch.from_numpy(images)[:, None]
+    if new_k is not None and not np.isfinite(new_k).all():
+        # getOptimalNewCameraMatrix can return NaN for extreme cameras: refused, by name
+        with pytest.raises(ValueError, match="new_camera_matrix"):
+            undistort(batch, cam, new_camera_matrix=new_k)
+        return
+    try:
+        cv2.initUndistortRectifyMap(cam.K, cam.dist_coeffs, None, new_k, (width, height), cv2.CV_16SC2)
+    except cv2.error as exc:
+        assert "singular" in str(exc), exc  # e.g. fx of 1e-23 and fy of 1e-87 from getOptimalNewCameraMatrix
+        with pytest.raises(ValueError, match="new_camera_matrix is singular"):
+            undistort(batch, cam, new_camera_matrix=new_k)
+        return
+    _assert_matches_opencv(images, cam, new_k)
+
+
+def test_undistort_scalar_tail_keeps_thin_prism_terms_finite():
+    # Found by hypothesis: getOptimalNewCameraMatrix(alpha=1) gives fy = 4e-87 here, so y ~ 1e86 and
+    # r2 * r2 overflows. OpenCV's scalar tail (all of a 2-px row) evaluates s2 * r2 * r2 from the
+    # left, 0 * r2 * r2 = 0, and its rational model divides to a finite 0: the source is (cx, cy).
+    # The vector loop's s2 * (r2 * r2) would be NaN instead.
+    cam = CameraModel(fx=3.0, fy=3.0, cx=0.0, cy=2.0, k1=-1.0, k6=-0.5)
+    images = np.array([[[95, 130], [194, 217]]], np.uint8)
+    new_k, _ = cv2.getOptimalNewCameraMatrix(cam.K, cam.dist_coeffs, (2, 2), 1.0)
+    assert new_k[1, 1] < 1e-80
     _assert_matches_opencv(images, cam, new_k)
 
 

@@ -151,16 +151,19 @@ def _opencv_pixels_fused(x: torch.Tensor, y: torch.Tensor, camera: CameraModel, 
     """Source pixels exactly as OpenCV's map loop rounds them (vector or scalar-tail order per element).
 
     OpenCV also evaluates its thin-prism terms (zero coefficients) and the identity tilt matrix; they
-    change nothing but turn an infinite intermediate into NaN (``0 * inf``), so they are evaluated too.
+    change nothing but turn an infinite intermediate into NaN (``0 * inf``), so they are evaluated too,
+    each loop in its own order: the vector loop forms ``r2 * r2`` first (``inf`` once ``r2`` passes
+    1e154, and ``0 * inf`` is NaN), the scalar tail ``s2 * r2 * r2`` from the left (``0 * r2 * r2``
+    stays 0 while ``r2`` is finite).
     """
     c = _coefficients(camera)
     fma = _fused_multiply_add
-    xd_v, yd_v = _distort_vector_order(x, y, c, fma)
-    xd_s, yd_s = _distort_scalar_order(x, y, c, fma)
-    xd, yd = torch.where(in_tail, xd_s, xd_v), torch.where(in_tail, yd_s, yd_v)
     r2 = x * x + y * y
-    xd = fma(0.0, r2, fma(0.0, r2 * r2, xd))
-    yd = fma(0.0, r2, fma(0.0, r2 * r2, yd))
+    xd_v, yd_v = _distort_vector_order(x, y, c, fma)
+    xd_v, yd_v = fma(0.0, r2, fma(0.0, r2 * r2, xd_v)), fma(0.0, r2, fma(0.0, r2 * r2, yd_v))
+    xd_s, yd_s = _distort_scalar_order(x, y, c, fma)
+    xd_s, yd_s = fma(0.0 * r2, r2, fma(0.0, r2, xd_s)), fma(0.0 * r2, r2, fma(0.0, r2, yd_s))
+    xd, yd = torch.where(in_tail, xd_s, xd_v), torch.where(in_tail, yd_s, yd_v)
     tilt_x = fma(1.0, xd, fma(0.0, yd, 0.0))
     tilt_y = fma(0.0, xd, fma(1.0, yd, 0.0))
     tilt_z = fma(0.0, xd, fma(0.0, yd, 1.0))
@@ -724,9 +727,10 @@ class Undistort(nn.Module):
         self.dist_coeffs = (nn.Parameter(torch.tensor(camera.dist_coeffs, dtype=torch.float64))
                             if learn_distortion else None)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
+        """``dtype``: as in :func:`undistort` (``torch.uint8`` for 8-bit output without gradients)."""
         return undistort(image, self.camera, new_camera_matrix=self.new_camera_matrix, exact=self.exact,
-                         dist_coeffs=self.dist_coeffs)
+                         dist_coeffs=self.dist_coeffs, dtype=dtype)
 
     def extra_repr(self) -> str:
         return (f"camera={self.camera.name or '(unnamed)'}, exact={self.exact}, "
