@@ -230,9 +230,34 @@ def test_hysteresis_matches_labelling(h, w, density, strong_density, seed, batch
     rng = np.random.default_rng(seed)
     cand = rng.random((batch, 1, h, w)) < density
     strong = cand & (rng.random((batch, 1, h, w)) < strong_density)
-    got = hysteresis(torch.from_numpy(cand), torch.from_numpy(strong))
-    for b in range(batch):
-        np.testing.assert_array_equal(got[b, 0].numpy(), _reference_hysteresis(cand[b, 0], strong[b, 0]))
+    for method in ("auto", "flood", "labelling"):
+        got, stats = hysteresis(torch.from_numpy(cand), torch.from_numpy(strong), method=method, return_stats=True)
+        assert method == "auto" or stats["method"] == method
+        for b in range(batch):
+            np.testing.assert_array_equal(got[b, 0].numpy(), _reference_hysteresis(cand[b, 0], strong[b, 0]))
+
+
+def test_hysteresis_flood_gives_way_to_labelling_on_long_paths():
+    # A 16,000-pixel spiral seeded at its far end: the flood needs one step per pixel, so "auto"
+    # stops it after max(64, candidates / 1024) steps and labels instead; both are exact.
+    mask = _spiral(181)
+    strong = np.zeros_like(mask)
+    ys, xs = np.nonzero(mask)
+    strong[ys[-1], xs[-1]] = True
+    cand_t, strong_t = torch.from_numpy(mask)[None, None], torch.from_numpy(strong)[None, None]
+    auto, stats = hysteresis(cand_t, strong_t, return_stats=True)
+    assert stats["method"] == "labelling" and stats["flood_steps"] == 64, stats
+    flood, flood_stats = hysteresis(cand_t, strong_t, method="flood", return_stats=True)
+    assert flood_stats["method"] == "flood" and flood_stats["nodes"] == int(mask.sum())
+    assert flood_stats["steps"] > 64
+    assert torch.equal(auto, cand_t) and torch.equal(flood, cand_t)
+    # Seeded beside the centre too, the flood of a short image finishes within the bound.
+    row = torch.zeros(1, 1, 1, 50, dtype=torch.bool)
+    row[..., 10:40] = True
+    seed = torch.zeros_like(row)
+    seed[..., 25] = True
+    edges, short = hysteresis(row, seed, return_stats=True)
+    assert short == {"method": "flood", "steps": 15, "nodes": 30} and torch.equal(edges, row)
 
 
 def _serpentine(n: int, vertical: bool) -> np.ndarray:
@@ -288,7 +313,7 @@ def test_hysteresis_long_winding_paths_need_few_rounds(shape_name):
     last = np.argmax(ys * mask.shape[1] + xs)
     strong[ys[last], xs[last]] = True
     cand_t, strong_t = torch.from_numpy(mask)[None, None], torch.from_numpy(strong)[None, None]
-    out, stats = hysteresis(cand_t, strong_t, return_stats=True)
+    out, stats = hysteresis(cand_t, strong_t, method="labelling", return_stats=True)
     assert torch.equal(out[0, 0], cand_t[0, 0])
     pixels = int(mask.sum())
     bound = math.ceil(math.log2(pixels))
@@ -310,8 +335,14 @@ def test_hysteresis_round_counts_are_logarithmic():
         ys, xs = np.nonzero(mask)
         strong[ys[-1], xs[-1]] = True
         _, stats = hysteresis(torch.from_numpy(mask)[None, None], torch.from_numpy(strong)[None, None],
-                              return_stats=True)
+                              method="labelling", return_stats=True)
         assert stats["rounds"] <= math.ceil(math.log2(mask.sum())), (n, stats)
+
+
+def test_hysteresis_rejects_unknown_methods():
+    mask = torch.ones(1, 1, 2, 2, dtype=torch.bool)
+    with pytest.raises(ValueError, match="method must be one of auto, flood, labelling"):
+        hysteresis(mask, mask, method="bfs")
 
 
 def test_hysteresis_accepts_01_masks_and_rejects_others():

@@ -102,14 +102,22 @@ def _summary(rows) -> str:
 # --------------------------------------------------------------------------------------------- bit-exact front-end
 
 
+@pytest.mark.parametrize("with_gradients", [False, True], ids=["uint8-handover", "float-handover"])
 @pytest.mark.parametrize("preset", paper.METHODS)
-def test_front_end_edges_equal_reference(preset):
+def test_front_end_edges_equal_reference(preset, with_gradients):
+    # Without gradients the stages hand each other uint8; with them, float tensors carrying the graph.
     view = "RtoL"
     frames = _twin_frames(view, 0.1, 2)
     params = reference.paper_params(preset, view)
     front = PaperFrontEnd(synth.view_camera(view), params)
-    with torch.no_grad():
-        edges = front(torch.from_numpy(frames)[:, None])
+    images = torch.from_numpy(frames)[:, None]
+    if with_gradients:
+        edges = front(images.float().requires_grad_())
+        assert edges.requires_grad
+        edges = edges.detach()
+    else:
+        with torch.no_grad():
+            edges = front(images)
     for frame, got in zip(frames, edges):
         _, debug = reference.detect(frame, synth.view_camera(view), params, return_debug=True)
         assert int(((got[0].numpy() > 0) != (debug.edges > 0)).sum()) == 0

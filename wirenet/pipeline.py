@@ -172,16 +172,26 @@ class PaperFrontEnd(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         _, _, height, width = images.shape
-        x = self.undistort(images)
+        # Every stage gives exact 8-bit values; without gradients they travel as uint8, which
+        # spares each stage a check of its input and the float copies (a third of the time).
+        hard = not torch.is_grad_enabled() or not (
+            images.requires_grad or any(p.requires_grad for p in self.parameters()))
+
+        def handover(x: torch.Tensor) -> torch.Tensor:
+            return x.to(torch.uint8) if hard else x
+
+        x = self.undistort(images, dtype=torch.uint8 if hard and self.undistort.exact else None)
         x0, y0, w, h = _roi(self.camera.for_image(width, height), self.params.crop_roi, width, height)
         x = x[..., y0:y0 + h, x0:x0 + w]
         if self.blur is not None:
-            x = self.blur(x)
+            x = handover(self.blur(x))
         if self.filter is not None:
-            x = self.filter(x)
+            x = handover(self.filter(x))
         if self.highpass is not None:
-            x = self.highpass(x, width)
+            x = handover(self.highpass(x, width))
         edges = self.canny(x)
+        if (w, h) == (width, height):
+            return edges
         return torch.nn.functional.pad(edges, (x0, width - x0 - w, y0, height - y0 - h))
 
     def extra_repr(self) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import torch
 
 __all__ = ["check_image_batch", "check_8bit_values", "as_bchw", "restore_layout"]
@@ -19,7 +21,10 @@ def check_image_batch(image: torch.Tensor, name: str = "image", *, allow_nan: bo
         raise ValueError(f"{name} is empty: shape {tuple(image.shape)}")
     if image.is_complex() or image.dtype == torch.bool:
         raise TypeError(f"{name} must be a real integer or floating tensor, got {image.dtype}")
-    if not allow_nan and image.is_floating_point() and not bool(torch.isfinite(image).all()):
+    # One reduction instead of a full-size mask: the sum is finite when every value is (a sum
+    # that overflows on finite values falls back to the exact test).
+    if not allow_nan and image.is_floating_point() and not math.isfinite(float(image.detach().sum())) \
+            and not bool(torch.isfinite(image).all()):
         raise ValueError(f"{name} holds NaN or infinite values")
 
 

@@ -398,17 +398,80 @@ def _component_roots(code: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, di
     return pix, parent.index_select(0, parent.narrow(0, 1, n)), stats
 
 
-def _hysteresis_from_code(code: torch.Tensor) -> tuple[torch.Tensor, dict]:
+def _flood(code: torch.Tensor, max_steps: int | None) -> tuple[torch.Tensor | None, dict]:
+    """Link code ``(B, 1, H, W)`` -> flat indices (into ``code``) of the edges, by a
+    breadth-first flood from the strong pixels; ``None`` when the flood is still going after
+    ``max_steps`` steps (``None``: the rule of :data:`_FLOOD_MIN_STEPS`; negative: no limit).
+
+    Each step visits the 8 neighbours of the frontier only, so the work is the number of pixels
+    reached (times 8), not the number of candidates: with the paper's ``low = 1`` a third of a
+    frame's pixels are candidates while a few hundredths of a percent end up as edges. A
+    one-pixel ring of non-candidates around each image keeps neighbours inside their image
+    without border tests. A pixel reached from several frontier pixels in one step is kept
+    once (the last write of a scatter wins), so the frontier never holds duplicates.
+    """
+    batch, _, height, width = code.shape
+    row = width + 2
+    flat = F.pad(code[:, 0], (1, 1, 1, 1)).reshape(-1)
+    open_ = (flat & _CANDIDATE) != 0  # candidates not reached yet
+    if max_steps is None:
+        max_steps = max(_FLOOD_MIN_STEPS, int(torch.count_nonzero(open_)) // _CANDIDATES_PER_FLOOD_STEP)
+    frontier = torch.nonzero(flat & _STRONG).squeeze(1)
+    open_[frontier] = False
+    offsets = torch.tensor([-row - 1, -row, -row + 1, -1, 1, row - 1, row, row + 1], device=code.device)
+    owner = torch.empty(flat.numel(), dtype=torch.int64, device=code.device)
+    reached, steps = [frontier], 0
+    while frontier.numel():
+        if steps == max_steps:
+            return None, {"method": "flood", "steps": steps, "nodes": sum(int(r.numel()) for r in reached)}
+        nb = (frontier[:, None] + offsets).reshape(-1)
+        nb = nb[open_[nb]]
+        order = torch.arange(nb.numel(), device=code.device)
+        owner[nb] = order
+        frontier = nb[owner[nb] == order]
+        if frontier.numel() == 0:
+            break
+        open_[frontier] = False
+        reached.append(frontier)
+        steps += 1
+    padded = torch.cat(reached)
+    # padded (b, i + 1, j + 1) -> unpadded (b, i, j)
+    image, rest = padded // ((height + 2) * row), padded % ((height + 2) * row)
+    index = (image * height + rest // row - 1) * width + rest % row - 1
+    return index, {"method": "flood", "steps": steps, "nodes": int(index.numel())}
+
+
+#: The flood gives way to labelling after ``max(64, candidates // 1024)`` steps: a step costs
+#: about as much as labelling a thousand candidates (measured on this project's CPU runs).
+_FLOOD_MIN_STEPS, _CANDIDATES_PER_FLOOD_STEP = 64, 1024
+
+_HYSTERESIS_METHODS = ("auto", "flood", "labelling")
+
+
+def _edge_indices(code: torch.Tensor, method: str = "auto") -> tuple[torch.Tensor, dict]:
+    """Link code ``(B, 1, H, W)`` -> flat indices of the candidates connected to a strong pixel."""
+    if method != "labelling":
+        index, stats = _flood(code, -1 if method == "flood" else None)
+        if index is not None:
+            return index, stats
+    pix, root, labelling = _component_roots(code)
+    labelling = {"method": "labelling", **labelling}
+    if method == "auto":
+        labelling["flood_steps"] = stats["steps"]
+    return pix[root == 0], labelling
+
+
+def _hysteresis_from_code(code: torch.Tensor, method: str = "auto") -> tuple[torch.Tensor, dict]:
     """Link code ``(B, 1, H, W)`` -> bool edges: candidates connected to a strong pixel."""
-    pix, root, stats = _component_roots(code)
+    index, stats = _edge_indices(code, method)
     out = torch.zeros(code.numel(), dtype=torch.bool, device=code.device)
-    out[pix] = root == 0
+    out[index] = True
     return out.view(code.shape), stats
 
 
-def _hysteresis(candidates: torch.Tensor, strong: torch.Tensor) -> tuple[torch.Tensor, dict]:
+def _hysteresis(candidates: torch.Tensor, strong: torch.Tensor, method: str = "auto") -> tuple[torch.Tensor, dict]:
     """Bool ``(B, 1, H, W)`` -> pixels of ``candidates`` 8-connected (through candidates) to ``strong``."""
-    return _hysteresis_from_code(_link_code(candidates, strong))
+    return _hysteresis_from_code(_link_code(candidates, strong), method)
 
 
 def _check_mask(mask: torch.Tensor, name: str) -> None:
@@ -421,25 +484,37 @@ def _check_mask(mask: torch.Tensor, name: str) -> None:
         raise ValueError(f"{name} must be a bool mask (or hold only 0 and 1)")
 
 
-def hysteresis(candidates: torch.Tensor, strong: torch.Tensor, *, return_stats: bool = False):
+def hysteresis(candidates: torch.Tensor, strong: torch.Tensor, *, method: str = "auto", return_stats: bool = False):
     """Hysteresis thresholding: the candidates 8-connected, through candidates, to a strong pixel.
 
-    The same result as OpenCV's stack-based flood fill, computed as a parallel connected
-    component labelling on the candidate pixels only: label hooking on an edge list with
-    pointer jumping (see Notes). Labels are unique across the batch (images never connect).
+    The same result as OpenCV's stack-based flood fill, computed one of two ways (see Notes):
+    a breadth-first flood from the strong pixels, whose work is the number of pixels it
+    reaches, or a parallel connected component labelling of all candidates, whose number of
+    rounds is logarithmic however winding the paths. Images of a batch never connect.
 
     Args:
         candidates: ``(B, 1, H, W)`` bool (or 0/1) mask: NMS survivors with ``m > low``.
         strong: ``(B, 1, H, W)`` bool mask: pixels with ``m > high`` (only those inside
             ``candidates`` count).
-        return_stats: also return a dict with ``nodes``, ``edges``, ``rounds`` (hooking
-            rounds) and ``jumps`` (pointer-jumping passes).
+        method: ``"flood"``, ``"labelling"``, or ``"auto"`` (the default): flood, and label
+            instead when the flood is still going after ``max(64, candidates / 1024)`` steps
+            (a long winding path seeded at one end). Every method gives the same edges.
+        return_stats: also return a dict with ``method`` (the one that gave the result);
+            for the flood ``steps`` and ``nodes`` (pixels reached); for the labelling
+            ``nodes`` (candidates), ``edges``, ``rounds`` (hooking rounds), ``jumps``
+            (pointer-jumping passes), and with ``"auto"`` the ``flood_steps`` it gave up after.
 
     Returns:
         ``(B, 1, H, W)`` bool edges (and the stats when asked).
 
     Notes:
-        Nodes are the candidate pixels; each horizontal run of candidates starts as one star
+        The flood starts from the strong candidates and each step takes the unreached
+        candidates among the frontier's 8 neighbours: one step per pixel of the longest
+        shortest path from a strong pixel, a few hundred in a camera frame. Measured on
+        4000 x 3000 twin frames blurred 5 x 5 with the paper's thresholds (1, 100), where a
+        third of the pixels are candidates: 45-60 ms against 550-700 ms for the labelling.
+
+        The labelling: nodes are the candidate pixels; each horizontal run of candidates starts as one star
         (its first pixel is the root), every run holding a strong pixel hangs from a virtual
         root, and edges join runs through the down-left, down and down-right neighbours
         (links already implied by a run are dropped). Each round every root hooks to the
@@ -462,8 +537,10 @@ def hysteresis(candidates: torch.Tensor, strong: torch.Tensor, *, return_stats: 
     if candidates.shape != strong.shape:
         raise ValueError(f"candidates and strong must have one shape, got "
                          f"{tuple(candidates.shape)} and {tuple(strong.shape)}")
+    if method not in _HYSTERESIS_METHODS:
+        raise ValueError(f"method must be one of {', '.join(_HYSTERESIS_METHODS)}, got {method!r}")
     cand = candidates.to(torch.bool)
-    edges, stats = _hysteresis(cand, strong.to(torch.bool) & cand)
+    edges, stats = _hysteresis(cand, strong.to(torch.bool) & cand, method)
     return (edges, stats) if return_stats else edges
 
 
@@ -593,11 +670,12 @@ def _integer_thresholds(lo: torch.Tensor, hi: torch.Tensor, ksize: int, l2: bool
     return lo.to(torch.int32).view(-1, 1, 1, 1), hi.to(torch.int32).view(-1, 1, 1, 1)
 
 
-def _canny_exact(image, lo, hi, ksize, l2, use_compile):
-    """Exact OpenCV forward: bool edges."""
-    code = _dense(image, lo, hi, ksize, l2, use_compile)
-    edges, _ = _hysteresis_from_code(code)
-    return edges
+def _canny_exact(image, lo, hi, ksize, l2, use_compile, dtype):
+    """Exact OpenCV forward: the ``dtype`` edge map, 0 or 255."""
+    index, _ = _edge_indices(_dense(image, lo, hi, ksize, l2, use_compile))
+    out = torch.zeros(image.shape, dtype=dtype, device=image.device)
+    out.view(-1)[index] = 255
+    return out
 
 
 def _threshold_view(t, batch: int, like: torch.Tensor) -> torch.Tensor:
@@ -810,8 +888,7 @@ def canny(
         return 255 * _canny_soft(x, low_t, high_t, aperture_size, l2_gradient, width, soft_iterations, eps)
     check_8bit_values(image)
     with torch.no_grad():
-        edges = _canny_exact(image, lo, hi, aperture_size, l2_gradient, use_compile)
-    out = edges.to(out_dtype).mul_(255)
+        out = _canny_exact(image, lo, hi, aperture_size, l2_gradient, use_compile, out_dtype)
     wants_grad = torch.is_grad_enabled() and (
         image.requires_grad or any(isinstance(t, torch.Tensor) and t.requires_grad for t in (low, high)))
     if wants_grad:

@@ -141,13 +141,21 @@ def hough_accumulator(edges: torch.Tensor, *, rho: float = 1.0, theta: float = m
     weights_map = edges[:, 0]
     b, y, x = torch.nonzero(weights_map, as_tuple=True)
     dtype = torch.float32 if not edges.is_floating_point() or edges.dtype != torch.float64 else torch.float64
-    acc = torch.zeros(batch * num_theta * num_rho, dtype=dtype, device=edges.device)
     if b.numel() == 0:
-        out = acc.view(batch, num_theta, num_rho)
+        out = torch.zeros(batch, num_theta, num_rho, dtype=dtype, device=edges.device)
         return out + 0 * weights_map.sum() if edges.requires_grad else out  # keep the graph connected
     values = weights_map[b, y, x].to(dtype) if weighted else None
+    return _accumulate(b, y, x, values, batch, grid, dtype=dtype, soft_rho=soft_rho)
+
+
+def _accumulate(b: torch.Tensor, y: torch.Tensor, x: torch.Tensor, values: torch.Tensor | None, batch: int,
+                grid: HoughGrid, *, dtype: torch.dtype = torch.float32, soft_rho: bool = False) -> torch.Tensor:
+    """:func:`hough_accumulator` from the pixels' image, row and column indices (and their
+    weights, ``None`` for one vote each): ``(B, Θ, R)`` votes."""
+    num_theta, num_rho = grid.thetas.numel(), grid.num_rho
+    acc = torch.zeros(batch * num_theta * num_rho, dtype=dtype, device=b.device)
     xf, yf = x.to(torch.float32), y.to(torch.float32)
-    rows = torch.arange(num_theta, device=edges.device)
+    rows = torch.arange(num_theta, device=b.device)
     chunk = max(1, _VOTES_PER_CHUNK // num_theta)
     parts = []
     for start in range(0, b.numel(), chunk):

@@ -29,7 +29,7 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_image_batch
-from wirenet.ops.hough import HoughGrid, hough_accumulator, hough_grid
+from wirenet.ops.hough import HoughGrid, _accumulate, hough_grid
 
 __all__ = ["hough_segments", "vertical_band", "HoughSegments"]
 
@@ -72,8 +72,8 @@ def _check_int(value, name: str, minimum: int) -> int:
 class _Pixels:
     """The edge pixels of the batch and OpenCV's votes of each (as in :func:`hough_accumulator`)."""
 
-    def __init__(self, mask: torch.Tensor, grid: HoughGrid) -> None:
-        self.image, self.y, self.x = torch.nonzero(mask, as_tuple=True)
+    def __init__(self, edges: torch.Tensor, grid: HoughGrid) -> None:
+        self.image, self.y, self.x = torch.nonzero(edges, as_tuple=True)
         self.xf, self.yf = self.x.to(torch.float32), self.y.to(torch.float32)
         self.grid = grid
         self.num_theta = grid.thetas.numel()
@@ -215,17 +215,16 @@ def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math
     device = edges.device
     grid = hough_grid(height, width, rho=rho, theta=theta, min_theta=min_theta, max_theta=max_theta,
                       thetas=thetas, device=device)
-    mask = edges.detach()[:, 0] != 0
-    votes = hough_accumulator(mask[:, None].to(torch.uint8), rho=rho, theta=theta, min_theta=min_theta,
-                              max_theta=max_theta, thetas=thetas).flatten().round().to(torch.long)
-    pixels = _Pixels(mask, grid)
+    pixels = _Pixels(edges.detach()[:, 0], grid)
     num_theta, num_rho = grid.thetas.numel(), grid.num_rho
     steep_rows = grid.tab_cos.abs() >= grid.tab_sin.abs()
     side = max(height, width) + 1
-    base_votes = votes
     empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
     if len(pixels) == 0:
         return [empty for _ in range(batch)]
+    # the pixels found once serve both the votes and the walk (a 12-Mpx scan each otherwise)
+    votes = _accumulate(pixels.image, pixels.y, pixels.x, None, batch, grid).flatten().round().to(torch.long)
+    base_votes = votes
     for _ in range(iterations):
         # 1. candidates, ranked by votes (stable sort: ties by flat position)
         candidates = torch.nonzero(votes >= threshold, as_tuple=True)[0]
