@@ -552,18 +552,19 @@ def _gradient_stage(padded: torch.Tensor, ksize: int, l2: bool, rows: torch.Tens
 
     ``padded`` has ``ksize // 2 + 2`` pixels of BORDER_REPLICATE on every side. The magnitude
     covers the image plus a 2-pixel ring, zeroed outside the image (OpenCV's rule) with the
-    int32 row/column masks ``rows``/``cols`` (-1 inside); the sector covers the image plus
-    a 1-pixel ring. All arithmetic is int32 (the int16 Sobel values are exact in it).
+    int32 row/column masks ``rows``/``cols`` (-1 inside); the sector covers the same grid (only
+    the image plus a 1-pixel ring is used). All arithmetic is int32 (the int16 Sobel values are
+    exact in it).
     """
-    pad = ksize // 2 + 2
-    H, W = padded.shape[-2] - 2 * pad, padded.shape[-1] - 2 * pad
     dx, dy = _sobel_valid(padded.to(torch.int32), ksize)
     if ksize == 7:
         # OpenCV scales the 7x7 Sobel by 1/16 (rounded half to even into int16) and divides
         # the thresholds by 16, so that the raw derivatives (up to 163200) fit in int16.
         dx, dy = _round_half_even_div16(dx), _round_half_even_div16(dy)
     mag = gradient_magnitude(dx, dy, l2_gradient=l2) & rows & cols  # (H + 4, W + 4)
-    return mag, _sector(dx[..., 1:H + 3, 1:W + 3], dy[..., 1:H + 3, 1:W + 3])
+    # The sector on the same grid as the magnitude (its outer ring unused): sliced here, the
+    # compiled kernel indexes the derivatives in a way that does not vectorise, 3x slower.
+    return mag, _sector(dx, dy)
 
 
 def _suppress_stage(mag: torch.Tensor, sector: torch.Tensor, low: torch.Tensor, rows: torch.Tensor,
@@ -572,7 +573,7 @@ def _suppress_stage(mag: torch.Tensor, sector: torch.Tensor, low: torch.Tensor, 
     (0 on the ring, from the int32 masks ``rows``/``cols``)."""
     H, W = mag.shape[-2] - 4, mag.shape[-1] - 4
     m = mag[..., 1:H + 3, 1:W + 3]
-    return (_select_maxima(mag, sector) & _gt(m, low) & rows & cols & 1).to(torch.uint8)
+    return (_select_maxima(mag, sector[..., 1:H + 3, 1:W + 3]) & _gt(m, low) & rows & cols & 1).to(torch.uint8)
 
 
 def _code_stage(cand: torch.Tensor, mag: torch.Tensor, high: torch.Tensor) -> torch.Tensor:

@@ -78,6 +78,10 @@ class _Pixels:
         self.grid = grid
         self.num_theta = grid.thetas.numel()
         self.chunk = max(1, _PAIRS_PER_CHUNK // self.num_theta)
+        # Votes, owners and removals all need the pixels' cells: computed once when they fit in a chunk.
+        self._cells = None
+        if len(self) <= self.chunk:
+            self._cells = self._cells_of(slice(None))
 
     def __len__(self) -> int:
         return self.x.numel()
@@ -89,6 +93,17 @@ class _Pixels:
 
     def cells(self, index: slice | torch.Tensor) -> torch.Tensor:
         """``(n, Θ)`` flat accumulator index of the cell each pixel of ``index`` votes for, per angle."""
+        if self._cells is not None:
+            return self._cells[index]
+        return self._cells_of(index)
+
+    def votes(self, batch: int) -> torch.Tensor:
+        """The flat ``(B Θ R)`` accumulator of all the pixels (OpenCV's counts, as int64)."""
+        if self._cells is not None:
+            return torch.bincount(self._cells.flatten(), minlength=batch * self.num_theta * self.grid.num_rho)
+        return _accumulate(self.image, self.y, self.x, None, batch, self.grid).flatten().round().to(torch.long)
+
+    def _cells_of(self, index: slice | torch.Tensor) -> torch.Tensor:
         grid = self.grid
         rows = torch.arange(self.num_theta, device=self.x.device)
         position = self.xf[index, None] * grid.tab_cos[None, :] + self.yf[index, None] * grid.tab_sin[None, :]
@@ -223,8 +238,7 @@ def hough_segments(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math
     if len(pixels) == 0:
         return [empty for _ in range(batch)]
     # the pixels found once serve both the votes and the walk (a 12-Mpx scan each otherwise)
-    votes = _accumulate(pixels.image, pixels.y, pixels.x, None, batch, grid).flatten().round().to(torch.long)
-    base_votes = votes
+    votes = base_votes = pixels.votes(batch)
     for _ in range(iterations):
         # 1. candidates, ranked by votes (stable sort: ties by flat position)
         candidates = torch.nonzero(votes >= threshold, as_tuple=True)[0]
