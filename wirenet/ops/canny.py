@@ -413,10 +413,11 @@ def _flood(code: torch.Tensor, max_steps: int | None) -> tuple[torch.Tensor | No
     batch, _, height, width = code.shape
     row = width + 2
     flat = F.pad(code[:, 0], (1, 1, 1, 1)).reshape(-1)
-    open_ = (flat & _CANDIDATE) != 0  # candidates not reached yet
+    # Only candidates have a non-zero code, and the strong bit is its highest: one comparison each.
+    open_ = flat != 0  # candidates not reached yet
     if max_steps is None:
         max_steps = max(_FLOOD_MIN_STEPS, int(torch.count_nonzero(open_)) // _CANDIDATES_PER_FLOOD_STEP)
-    frontier = torch.nonzero(flat & _STRONG).squeeze(1)
+    frontier = torch.nonzero(flat >= _STRONG).squeeze(1)
     open_[frontier] = False
     offsets = torch.tensor([-row - 1, -row, -row + 1, -1, 1, row - 1, row, row + 1], device=code.device)
     owner = torch.empty(flat.numel(), dtype=torch.int64, device=code.device)
