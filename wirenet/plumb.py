@@ -51,8 +51,6 @@ class PlumbParams:
         guard: flank distance of the thin-ridge response, in pixels of the image.
         isolation: how far (pixels at 4000 px width, scaled) the surroundings of a ridge point
             must be free of steps larger than the ridge (see :func:`~wirenet.ops.thin_ridge.thin_ridge`).
-        flank_tolerance_snr: flank differences and steps up to this many noise units are not held
-            against a ridge point.
         point_snr: a ridge point votes when its response exceeds this many noise units.
         saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
         max_tilt: largest ``|dx/dy|`` of the wire in the undistorted frame (0.035 is 2 degrees
@@ -71,7 +69,6 @@ class PlumbParams:
     block_rows: int = 16
     guard: int = 3
     isolation: int = 8
-    flank_tolerance_snr: float = 3.0
     point_snr: float = 1.5
     saturation_snr: float = 6.0
     max_tilt: float = 0.035
