@@ -286,3 +286,38 @@ def test_images_of_two_sizes_under_a_camera_without_size_are_batched_apart(tmp_p
     rows = _rows(out)
     assert [r["error"] for r in rows] == [""] * 4
     assert all(r["found"] == "true" and abs(float(r["x"]) - 150) < 0.5 for r in rows)
+
+
+def _faint_frame(amplitude: float, seed: int, x: float = 400.3) -> np.ndarray:
+    """800 x 600 noise of 3 grey levels with a blurred line of ``amplitude`` grey levels times pixels."""
+    rng = np.random.default_rng(seed)
+    line = np.exp(-0.5 * ((np.arange(800) - x) / 0.6) ** 2)
+    image = 100 + rng.normal(0, 3, (600, 800)) + amplitude * line / line.sum()
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+FLAT_800 = CameraModel(fx=800.0, fy=800.0, cx=399.5, cy=299.5, name="flat", width=800, height=600)
+
+
+def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly(tmp_path):
+    # Frame 0 shows the wire clearly; frames 1-3 only faintly (z 5.4-7.7: below z_min = 8 anywhere,
+    # above window_z_min = 5 near frame 0's wire); 4-5 have none; 20 is faint but 17 frames on.
+    frames = {0: (14.0, 100), 1: (7.0, 0), 2: (7.0, 3), 3: (7.0, 7), 4: (0.0, 20), 5: (0.0, 21), 20: (7.0, 8)}
+    folder = tmp_path / "sequence"
+    folder.mkdir()
+    for number, (amplitude, seed) in frames.items():
+        cv2.imwrite(str(folder / f"{number:05d}.png"), _faint_frame(amplitude, seed))
+    quiet = dict(camera=FLAT_800, workers=0, batch_size=2, progress=False, log=lambda m: None)
+    run_detect([folder], out=tmp_path / "track.csv", **quiet)
+    run_detect([folder], out=tmp_path / "alone.csv", track=False, **quiet)
+    tracked, alone = _rows(tmp_path / "track.csv"), _rows(tmp_path / "alone.csv")
+    assert [r["found"] for r in tracked] == ["true"] * 4 + ["false"] * 3
+    assert [r["found"] for r in alone] == ["true"] + ["false"] * 6
+    assert all(abs(float(r["x"]) - 400.3) < 0.5 for r in tracked[:4])
+    assert tracked[0] == alone[0]
+    # A run stopped after 2 rows takes the prior up from the rows already written.
+    with open(tmp_path / "track.csv", encoding="utf-8") as handle:
+        head = handle.readlines()[:3]
+    (tmp_path / "resumed.csv").write_text("".join(head), encoding="utf-8")
+    run_detect([folder], out=tmp_path / "resumed.csv", **quiet)
+    assert _rows(tmp_path / "resumed.csv") == tracked

@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from wirenet import paper
-from wirenet.plumb import PlumbLineDetector, detect_plumb, plumb_line
+from wirenet.plumb import PlumbLineDetector, detect_plumb, plumb_line, plumb_line_from_blocks, row_blocks
 from wirenet.synth import render_frame, view_camera
 
 SCALE = 0.5
@@ -103,3 +103,30 @@ def test_full_resolution_twin_accuracy():
                         right += errors[-1] <= 3
     assert right / total >= 0.9
     assert np.median(errors) <= 0.25
+
+
+def _faint_line(amplitude: float, seed: int, x: float = 400.3, width: int = 800, height: int = 600) -> torch.Tensor:
+    """Noise of 3 grey levels with a PSF-blurred line of ``amplitude`` grey levels times pixels."""
+    rng = np.random.default_rng(seed)
+    columns = np.arange(width)
+    line = np.exp(-0.5 * ((columns - x) / 0.6) ** 2)
+    image = 100 + rng.normal(0, 3, (height, width)) + amplitude * line / line.sum()
+    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
+
+
+def test_a_window_lowers_the_bar_only_where_it_looks():
+    image = _faint_line(7.0, seed=0)  # z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
+    blocks = row_blocks(image)
+    alone = plumb_line_from_blocks(blocks, height=600)
+    assert not bool(alone["found"][0]) and 5 < float(alone["z"][0]) < 8
+    near = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[397.0, 404.0]]))
+    assert bool(near["found"][0]) and abs(float(near["x"][0]) - 400.3) < 0.5
+    elsewhere = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[600.0, 607.0]]))
+    assert not bool(elsewhere["found"][0])
+    no_window = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[float("nan")] * 2]))
+    assert not bool(no_window["found"][0]) and float(no_window["z"][0]) == float(alone["z"][0])
+    flat = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=1)), height=600,
+                                  window=torch.tensor([[397.0, 404.0]]))
+    assert not bool(flat["found"][0])
+    with pytest.raises(ValueError, match="window must have shape"):
+        plumb_line_from_blocks(blocks, height=600, window=torch.zeros(2))

@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
     detect.add_argument("--batch-size", type=_positive_int, default=8,
                         help="images per engine call; their rows are made durable together (default 8)")
+    detect.add_argument("--no-track", action="store_true",
+                        help="no sequence prior: the default detector looks at every frame on its own (by default a "
+                             "frame a few numbers after one with a wire is looked at again near that wire)")
     detect.add_argument("--workers", type=_non_negative_int, default=None,
                         help="processes decoding images while the detector runs (default: one per core, 1 to 4; "
                              "0 decodes in the main process)")
@@ -211,7 +214,7 @@ def _detect(args, parser) -> int:
                              camera=camera, view=args.view, batch_size=args.batch_size, workers=args.workers,
                              overlays=args.overlays, overlay_which=args.overlay_which,
                              progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr),
-                             params=args.params)
+                             params=args.params, track=not args.no_track)
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start

@@ -57,14 +57,15 @@ class RunSummary:
 
 
 def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
-                params: str | os.PathLike | None = None) -> Engine:
+                params: str | os.PathLike | None = None, track: bool = True) -> Engine:
     """The batched detector of ``preset`` on ``engine``.
 
     ``opencv`` runs :mod:`wirenet.reference` image by image (the paper's presets only);
     ``torch`` runs the plumb-line detector (``wirenet``) or the paper's pipeline in torch
     (:mod:`wirenet.pipeline`) on whole batches, on ``device``. ``params``, a file from
     ``wirenet learn``, runs its learnt pipeline instead (:func:`wirenet.learn.params_engine`;
-    torch only, ``preset`` unused).
+    torch only, ``preset`` unused). ``track``: the plumb-line detector's sequence prior
+    (:mod:`wirenet.track`).
     """
     if params is not None:
         if engine != "torch":
@@ -90,7 +91,7 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device}: CUDA is not available on this machine")
     if preset == "wirenet":
-        return PlumbEngine(device)
+        return PlumbEngine(device, track=track)
     try:
         from wirenet.pipeline import build_pipeline, detect_batch
     except ImportError:  # the torch pipeline of the paper's presets is not part of this build
@@ -113,27 +114,53 @@ class PlumbEngine:
 
     ``prepare`` (in a worker) averages the rows in blocks, :func:`wirenet.plumb.row_blocks`;
     calling the engine runs :func:`wirenet.plumb.plumb_line_from_blocks` on a batch of them. The
-    answers are bit-identical to :func:`wirenet.plumb.detect_plumb` on the whole images.
+    answers are bit-identical to :func:`wirenet.plumb.detect_plumb` on the whole images, except
+    where the sequence prior (``track``, :mod:`wirenet.track`) found a wire that the frame alone
+    did not show clearly enough: a frame without a wire, a few frames after one, is looked at
+    again within a few pixels of it. ``observe`` feeds it the rows of a resumed run.
     """
 
-    def __init__(self, device: str = "cpu") -> None:
+    takes_paths = True
+
+    def __init__(self, device: str = "cpu", *, track: bool = True) -> None:
         from wirenet.plumb import PlumbParams
+        from wirenet.track import WireTracks
 
         self.device, self.params = device, PlumbParams()
+        self.tracks = WireTracks() if track else None
 
     def prepare(self, image: torch.Tensor) -> tuple[torch.Tensor, int]:
         from wirenet.plumb import row_blocks
 
         return row_blocks(image[None, None], params=self.params)[0], image.shape[0]
 
-    def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str) -> list[Detection]:
+    def observe(self, path: str, found: bool, x: float | None) -> None:
+        """A result from before (a resumed run's rows, in file order)."""
+        if self.tracks is not None:
+            self.tracks.update(path, found, x)
+
+    def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str,
+                 paths: Sequence[str] | None = None) -> list[Detection]:
         from wirenet.plumb import plumb_line_from_blocks
 
         means = torch.stack([m for m, _ in prepared]).to(self.device)
+        height, width = prepared[0][1], means.shape[-1]
         with torch.no_grad():
-            out = plumb_line_from_blocks(means, height=prepared[0][1], camera=camera, params=self.params)
-        return [Detection(bool(f), float(x) if f else None, float(z))
-                for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
+            out = plumb_line_from_blocks(means, height=height, camera=camera, params=self.params)
+        detections = [Detection(bool(f), float(x) if f else None, float(z))
+                      for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
+        if self.tracks is None or paths is None:
+            return detections
+        for i, path in enumerate(paths):  # in file order: each frame's window follows the frames before
+            window = None if detections[i].found else self.tracks.window(path, width=width)
+            if window is not None:
+                with torch.no_grad():
+                    again = plumb_line_from_blocks(means[i:i + 1], height=height, camera=camera, params=self.params,
+                                                   window=torch.tensor([window]))
+                if bool(again["found"][0]):
+                    detections[i] = Detection(True, float(again["x"][0]), float(again["z"][0]))
+            self.tracks.update(path, detections[i].found, detections[i].x)
+        return detections
 
 
 def default_workers() -> int:
@@ -269,7 +296,7 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
                view: str | None = None, batch_size: int = 8, workers: int | None = None, progress: bool = True,
                overlays: str | os.PathLike | None = None, overlay_which: str = "missed",
                log: Callable[[str], None] = print, detector: Engine | None = None,
-               params: str | os.PathLike | None = None) -> RunSummary:
+               params: str | os.PathLike | None = None, track: bool = True) -> RunSummary:
     """Detect the wire in every image under ``paths`` and append one row per file to ``out``.
 
     Args:
@@ -288,6 +315,10 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
         detector: overrides the engine.
         params: a ``wirenet learn`` params file to run (see :func:`make_engine`); ``preset`` then
             only names the rows' ``preset`` column.
+        track: the default detector's sequence prior (:mod:`wirenet.track`): a frame where the
+            wire is not clear enough to be found anywhere is looked at again near where it was a
+            few frames before (numbered files in one folder). A resumed run takes it up from the
+            rows already written, so its rows equal an uninterrupted run's.
 
     Rows are written in the order of the file list (folders depth first, names sorted), whatever
     the number of workers.
@@ -301,7 +332,7 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
         workers = default_workers()
     if int(workers) != workers or workers < 0:
         raise ValueError(f"workers must be a non-negative integer, got {workers!r}")
-    detector = detector or make_engine(preset, engine, device=device, params=params)
+    detector = detector or make_engine(preset, engine, device=device, params=params, track=track)
     summary = RunSummary()
     overlay_jobs: list[tuple[str, CameraModel, str]] = []  # the batch's images that may get an overlay
 
@@ -321,6 +352,12 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             return summary
         if summary.skipped:
             log(f"resuming: {summary.skipped} of {len(files)} files already in {out}")
+            if hasattr(detector, "observe"):  # e.g. the sequence prior picks up where the run stopped
+                for f in files:
+                    row = results.done_rows.get(f)
+                    if row is not None and not row.get("error"):
+                        found = row.get("found") == "true"
+                        detector.observe(f, found, float(row["x"]) if found and row.get("x") else None)
         pending: list[tuple[str, object, dict]] = []  # one engine call: same size, view and camera
         rows: dict[str, dict[str, str]] = {}
         order: list[str] = []
@@ -400,7 +437,10 @@ def _run_batch(pending, detector: Engine, rows: dict) -> None:
     images = [image for _, image, _ in pending]
     meta = pending[0][2]
     try:
-        detections = detector(images, meta["camera_model"], meta["view"])
+        if getattr(detector, "takes_paths", False):
+            detections = detector(images, meta["camera_model"], meta["view"], paths=[p for p, _, _ in pending])
+        else:
+            detections = detector(images, meta["camera_model"], meta["view"])
     except Exception as exc:  # a failure of the engine on one batch: error rows, the run goes on
         for path, _, extra in pending:
             info = {k: v for k, v in extra.items() if k not in ("camera_model", "batch_key")}

@@ -64,6 +64,8 @@ class PlumbParams:
             seen along the height (a wire) rather than strongly over a short stretch (the gap
             between two ropes where they cross, a crack, a glare streak).
         segment_saturation: see ``segments``.
+        window_z_min: ``z_min`` for a line looked for in a given window of x (see
+            :func:`plumb_line_from_blocks`), e.g. a few pixels around the wire of the frame before.
     """
 
     block_rows: int = 16
@@ -77,6 +79,7 @@ class PlumbParams:
     refine_halfwidth: float = 1.5
     segments: int = 8
     segment_saturation: float = 0.05
+    window_z_min: float = 5.0
 
 
 @lru_cache(maxsize=16)
@@ -177,10 +180,21 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
 
 
 def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
-                           params: PlumbParams = PlumbParams()) -> dict[str, torch.Tensor]:
-    """:func:`plumb_line` after :func:`row_blocks`: ``means`` is its ``(B, 1, Hb, W)`` output for images ``height`` rows high."""
+                           params: PlumbParams = PlumbParams(),
+                           window: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """:func:`plumb_line` after :func:`row_blocks`: ``means`` is its ``(B, 1, Hb, W)`` output for images ``height`` rows high.
+
+    ``window``: an optional ``(B, 2)`` tensor of ``[low, high]`` x ranges (middle row of the
+    undistorted frame; NaN for none): the line is then looked for only there, and, being told where
+    to look, it needs only ``params.window_z_min`` standard deviations (the chance that noise
+    reaches a level within a few pixels is that much smaller than anywhere in the frame).
+    """
     check_image_batch(means, "means")
     batch, _, blocks, width = means.shape
+    if window is not None:
+        window = torch.as_tensor(window, dtype=torch.float32)
+        if window.shape != (batch, 2):
+            raise ValueError(f"window must have shape ({batch}, 2), got {tuple(window.shape)}")
     block = _block_size(width, params)
     if height // block != blocks:
         raise ValueError(f"means holds {blocks} rows of blocks, but images {height} rows high give "
@@ -244,7 +258,16 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     profile, best_tilt = scores.max(dim=1)  # (B, bins)
     profile[:, :pad] = 0  # the wire crosses the middle row inside the frame
     profile[:, pad + width:] = 0
-    peak_value, peak_bin = profile.max(dim=1)
+    z_min = torch.full((batch,), params.z_min, device=device)
+    search = profile
+    if window is not None:
+        window = window.to(device)
+        bounded = ~torch.isnan(window).any(dim=1)
+        offsets = torch.arange(bins, device=device)[None, :] - pad
+        outside = (offsets < window[:, :1].floor()) | (offsets > window[:, 1:].ceil())
+        search = torch.where(bounded[:, None] & outside, torch.full_like(profile, -1.0), profile)
+        z_min = torch.where(bounded, torch.full_like(z_min, params.window_z_min), z_min)
+    peak_value, peak_bin = search.max(dim=1)
     offsets = torch.arange(bins, device=device)[None, :]
     away = (offsets - peak_bin[:, None]).abs() > 10  # the rest of the profile, the line's surroundings excluded
     rest_mean = (profile * away).sum(1) / away.sum(1).clamp_min(1)
@@ -268,7 +291,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     x_mid = torch.stack(xs)
     tilt = torch.stack(ts)
     support_t = torch.stack(support)
-    found = (z >= params.z_min) & (support_t >= params.support_min) & torch.isfinite(x_mid)
+    found = (z >= z_min) & (support_t >= params.support_min) & torch.isfinite(x_mid)
     return {"x": torch.where(found, x_mid, torch.full_like(x_mid, float("nan"))), "tilt": tilt, "z": z,
             "support": support_t, "found": found}
 

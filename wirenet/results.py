@@ -49,6 +49,7 @@ class ResultsFile:
     def __init__(self, path: str | os.PathLike) -> None:
         self.path = Path(path)
         self.done: set[str] = set()
+        self.done_rows: dict[str, dict[str, str]] = {}  # the rows already in the file, by path
         self._handle = None
         self._columns: tuple[str, ...] = RESULT_COLUMNS
         if self.path.exists() and self.path.stat().st_size > 0:
@@ -71,6 +72,7 @@ class ResultsFile:
         self._columns = tuple(reader.fieldnames)
         for row in reader:
             self.done.add(row["path"])
+            self.done_rows[row["path"]] = row
 
     def __enter__(self) -> "ResultsFile":
         return self
