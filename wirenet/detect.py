@@ -134,10 +134,10 @@ class PlumbEngine:
 
         return row_blocks(image[None, None], params=self.params)[0], image.shape[0]
 
-    def observe(self, path: str, found: bool, x: float | None) -> None:
+    def observe(self, path: str, found: bool, x: float | None, *, width: int) -> None:
         """A result from before (a resumed run's rows, in file order)."""
         if self.tracks is not None:
-            self.tracks.update(path, found, x)
+            self.tracks.update(path, found, x, width=width)
 
     def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str,
                  paths: Sequence[str] | None = None) -> list[Detection]:
@@ -159,7 +159,7 @@ class PlumbEngine:
                                                    window=torch.tensor([window]))
                 if bool(again["found"][0]):
                     detections[i] = Detection(True, float(again["x"][0]), float(again["z"][0]))
-            self.tracks.update(path, detections[i].found, detections[i].x)
+            self.tracks.update(path, detections[i].found, detections[i].x, width=width)
         return detections
 
 
@@ -355,9 +355,10 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             if hasattr(detector, "observe"):  # e.g. the sequence prior picks up where the run stopped
                 for f in files:
                     row = results.done_rows.get(f)
-                    if row is not None and not row.get("error"):
+                    if row is not None and not row.get("error") and (row.get("width") or "").isdigit():
                         found = row.get("found") == "true"
-                        detector.observe(f, found, float(row["x"]) if found and row.get("x") else None)
+                        detector.observe(f, found, float(row["x"]) if found and row.get("x") else None,
+                                         width=int(row["width"]))
         pending: list[tuple[str, object, dict]] = []  # one engine call: same size, view and camera
         rows: dict[str, dict[str, str]] = {}
         order: list[str] = []

@@ -7,7 +7,8 @@ for within a few pixels, a lower bar (``PlumbParams.window_z_min``) keeps the sa
 detections, since noise has far fewer places to reach it.
 
 :class:`WireTracks` remembers, per folder, the frame number and x of the last frame with a wire,
-and proposes the window for the next ones. Frame numbers are the trailing digits of the file names
+and proposes the window for the next ones (frames of another width in the same folder are another
+sequence). Frame numbers are the trailing digits of the file names
 (``00042.jpg`` is frame 42); files without them, or more than ``max_gap`` frames after the last
 wire, get no window, so sparse samples of a sequence are detected frame by frame as before.
 
@@ -17,7 +18,7 @@ nothing at the predicted place, and both are reported as no wire.
 
 Example:
     >>> tracks = WireTracks()
-    >>> tracks.update("seq/00010.jpg", True, 1200.0)
+    >>> tracks.update("seq/00010.jpg", True, 1200.0, width=4000)
     >>> tracks.window("seq/00012.jpg", width=4000)
     (1196.0, 1204.0)
     >>> tracks.window("seq/00030.jpg", width=4000) is None  # too long ago
@@ -70,22 +71,22 @@ class WireTracks:
 
     def __init__(self, params: TrackParams = TrackParams()) -> None:
         self.params = params
-        self._last: dict[str, tuple[int, float]] = {}
+        self._last: dict[tuple[str, int], tuple[int, float]] = {}  # (folder, width) -> (frame, x)
 
     def window(self, path: str | os.PathLike, *, width: int) -> tuple[float, float] | None:
         """``(low, high)`` x of the middle row where to look for the wire in ``path``, or ``None``."""
         frame = frame_of(path)
-        if frame is None or frame[0] not in self._last:
+        if frame is None or (frame[0], width) not in self._last:
             return None
-        last_frame, x = self._last[frame[0]]
+        last_frame, x = self._last[frame[0], width]
         gap = frame[1] - last_frame
         if not 0 < gap <= self.params.max_gap:
             return None
         half = (self.params.gate + self.params.gate_per_frame * gap) * width / 4000
         return (x - half, x + half)
 
-    def update(self, path: str | os.PathLike, found: bool, x: float | None) -> None:
-        """Record a frame's result (``x`` as written to the results: 4 decimals)."""
+    def update(self, path: str | os.PathLike, found: bool, x: float | None, *, width: int) -> None:
+        """Record a frame's result (``x`` as written to the results: 4 decimals) for frames ``width`` wide."""
         frame = frame_of(path)
         if frame is not None and found and x is not None:
-            self._last[frame[0]] = (frame[1], round(float(x), 4))
+            self._last[frame[0], width] = (frame[1], round(float(x), 4))
