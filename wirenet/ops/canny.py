@@ -1,7 +1,8 @@
 """Canny edges: bit-exact to ``cv2.Canny`` on 8-bit input, with surrogate and fully soft gradients.
 
 The exact path is integer arithmetic throughout (OpenCV's int16 Sobel values, magnitudes and
-the sector test held in int32) followed by a parallel connected-component hysteresis; the
+the sector test held in int32) followed by hysteresis as a breadth-first flood from the strong
+pixels (a parallel connected-component labelling where the flood would take too many steps); the
 forward pass equals OpenCV's output bit for bit. Gradients reach the input and both thresholds
 through a smooth surrogate (sigmoid-smoothed thresholds on each pixel's hysteresis component, their
 width relative to the high threshold) attached by the straight-through trick, and ``soft=True``
@@ -841,8 +842,7 @@ def canny(
         scaled by 1/16 with rounding half to even into int16; for L2 they are clipped at 32767
         and squared (when positive); then floored, and a pixel counts when ``m > floor(t)``.
         Sobel is int16 with BORDER_REPLICATE; NMS and hysteresis as in
-        :func:`non_max_suppression` and :func:`hysteresis` (8-connected, bounded number of
-        parallel rounds).
+        :func:`non_max_suppression` and :func:`hysteresis` (8-connected; ``method="auto"``).
 
         Gradients in exact mode: the surrogate is
         ``nms * sigmoid((g - low) / T) * sigmoid((M - high) / T)``, ``g`` the float gradient
