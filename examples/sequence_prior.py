@@ -23,7 +23,7 @@ from wirenet.detect import run_detect
 def render(folder: Path, view: str, session: int, seed: int, frames: int) -> dict[str, float | None]:
     """Frames around the first run without a wire; returns the true x per file (None: no wire)."""
     count = paper.IMAGES_PER_SESSION[session]
-    absent = sorted(synth._sequence(seed, session, view, count).absent)
+    absent = synth.frames_without_wire(view, session, seed=seed)
     start = max(0, min(absent[0] - frames // 2, count - frames)) if absent else 0
     truth = {}
     sequence = folder / view  # the folder names the view, so detect picks its camera

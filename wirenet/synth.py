@@ -80,7 +80,8 @@ from scipy import special
 from wirenet import paper
 from wirenet.camera import CameraModel
 
-__all__ = ["render_twin", "render_frame", "frame_size", "frame_indices", "view_camera", "LABEL_COLUMNS"]
+__all__ = ["render_twin", "render_frame", "frame_size", "frame_indices", "frames_without_wire", "view_camera",
+           "LABEL_COLUMNS"]
 
 #: Columns of ``labels.csv``: contract 4's ``file,x`` first, then the rest of the ground truth.
 LABEL_COLUMNS: tuple[str, ...] = (
@@ -159,6 +160,20 @@ def frame_indices(session: int, *, per_cell: int = 4, full: bool = False) -> lis
         raise ValueError(f"per_cell must be an integer from 1 to {n_frames} (the frames of session {session}), "
                          f"got {per_cell!r}; use full=True for every frame")
     return [int(i) for i in np.round(np.linspace(0, n_frames - 1, int(per_cell)))]
+
+
+def frames_without_wire(view: str, session: int, *, seed: int = 0) -> list[int]:
+    """The frame indices of a (view, session) sequence that hold no wire (short runs, about 3 %).
+
+    Example:
+        >>> absent = frames_without_wire("LtoL", 3, seed=2024)
+        >>> absent[:3], len(absent) < 0.06 * 805
+        ([50, 51, 52], True)
+    """
+    _check_view(view)
+    _check_session(session)
+    _check_seed(seed)
+    return sorted(_sequence(int(seed), session, view, paper.IMAGES_PER_SESSION[session]).absent)
 
 
 # --------------------------------------------------------------------------- validation
