@@ -15,7 +15,8 @@ from scipy import special
 
 from wirenet import paper
 from wirenet.camera import CameraModel
-from wirenet.synth import (LABEL_COLUMNS, _band_fraction, frame_indices, frame_size, render_frame, render_twin,
+from wirenet.synth import (LABEL_COLUMNS, _band_fraction, frame_indices, frame_size, frames_without_wire,
+                           render_frame, render_twin,
                            view_camera)
 from budget import examples
 
@@ -344,3 +345,14 @@ def test_render_workers_do_not_outlive_a_killed_run(tmp_path):
     while any(_running(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not [pid for pid in workers if _running(pid)], "render workers outlived the killed run"
+
+
+def test_frames_without_wire_are_the_frames_rendered_without_one():
+    absent = frames_without_wire("RtoL", 2, seed=5)
+    assert absent and len(absent) < 0.06 * paper.IMAGES_PER_SESSION[2]
+    before = absent[0] - 1
+    assert before >= 0 and before not in absent
+    assert not render_frame("RtoL", 2, absent[0], scale=0.05, seed=5)[1]["has_wire"]
+    assert render_frame("RtoL", 2, before, scale=0.05, seed=5)[1]["has_wire"]
+    with pytest.raises(ValueError):
+        frames_without_wire("LtoX", 2)
