@@ -16,8 +16,7 @@ from scipy import special
 from wirenet import paper
 from wirenet.camera import CameraModel
 from wirenet.synth import (LABEL_COLUMNS, _band_fraction, frame_indices, frame_size, frames_without_wire,
-                           render_frame, render_twin,
-                           view_camera)
+                           render_frame, render_twin, view_camera)
 from budget import examples
 
 REQUIRED_COLUMNS = ("file", "x", "tilt", "session", "view", "camera", "width", "height", "wire_width_px", "index")
