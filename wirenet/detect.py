@@ -4,7 +4,8 @@ Per file: decode to grey, pick the view (``--view``, else the ``LtoL``/``LtoR``/
 folder it lies in, else the paper's RtoR values), pick the camera (``--camera``, else the view's
 camera from the paper), match the camera to the image size (scaled or refused). Consecutive files
 of one size, view and camera form a batch for the engine; its rows are made durable together.
-A file that cannot be used gets a row with ``error`` set; the run goes on.
+A file that cannot be used gets a row with ``error`` set; the run goes on. The default detector
+carries a sequence prior across the numbered frames of a folder (:mod:`wirenet.track`).
 
 Files are decoded in ``torch.utils.data`` worker processes while the engine runs, in the order of
 the file list; an engine may also do its first, data-reducing step there (the plumb detector's row

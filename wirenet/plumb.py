@@ -18,7 +18,9 @@ What the paper's methods could not use, and this detector does:
 - **Sub-pixel position.** Each ridge point is placed by a parabola through its second
   differences, and the line is refined by weighted least squares over the points near it.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
-  profile of the frame (``z >= z_min``) and is supported along a fair part of the height.
+  profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
+  for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
+  ``z >= window_z_min`` is enough.
 
 The reported x is contract 3's: the line's x at the middle row ``(H - 1) / 2`` of the frame that
 ``cv2.undistort(img, K, D)`` produces.
