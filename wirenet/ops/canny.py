@@ -406,10 +406,11 @@ def _flood(code: torch.Tensor, max_steps: int | None) -> tuple[torch.Tensor | No
 
     Each step visits the 8 neighbours of the frontier only, so the work is the number of pixels
     reached (times 8), not the number of candidates: with the paper's ``low = 1`` a third of a
-    frame's pixels are candidates while a few hundredths of a percent end up as edges. A
-    one-pixel ring of non-candidates around each image keeps neighbours inside their image
-    without border tests. A pixel reached from several frontier pixels in one step is kept
-    once (the last write of a scatter wins), so the frontier never holds duplicates.
+    twin frame's pixels are candidates while about 0.2 % end up as edges. A one-pixel ring of
+    non-candidates around each image keeps neighbours inside their image without border tests.
+    A pixel reached from several frontier pixels in one step is kept once (each copy scatters
+    its own position to the pixel and only the copy whose write survived is kept), so the
+    frontier never holds duplicates.
     """
     batch, _, height, width = code.shape
     row = width + 2
