@@ -106,41 +106,26 @@ def _reference_opencv_houghlinesp(edges_u8: np.ndarray, rho, theta, threshold, m
     return np.zeros((0, 4), np.int32) if lines is None else lines.reshape(-1, 4).astype(np.int32)
 
 
-def _segment_set(segments: np.ndarray) -> set[tuple[int, ...]]:
-    """Segments with their end points in order; the order of the segments is cv2's visiting order."""
-    return {tuple(int(v) for v in row) for row in segments}
-
-
 @st.composite
-def _vertical_line_maps(draw):
-    """One to three edge maps, each empty or holding one vertical 1-px line with holes that the gap
-    rule bridges: cv2.HoughLinesP's answer on these does not depend on its visiting order. Every
-    pixel it visits votes for the line's angle-0 cell, any other cell gets a subset of those
-    votes, and ties go to the first angle, so it always walks the line itself. With two lines its
-    partial votes can favour a slanted cell through both (two 5-px lines 8 columns and 20 rows
-    apart, ``threshold=5``, found by this test), and a hole longer than ``maxLineGap`` splits the
-    line into runs whose votes it removes a run at a time (see ``tests/test_segments.py``)."""
+def _edge_maps(draw):
+    """One to three edge maps: sparse random pixels and lines at any angle, with cv2's float
+    ``minLineLength`` and ``maxLineGap`` (it rounds them half to even)."""
     count, height, width = draw(st.integers(1, 3)), draw(st.integers(1, 90)), draw(st.integers(1, 60))
-    maps = np.zeros((count, height, width), np.uint8)
-    threshold = draw(st.integers(0, 12))
-    max_gap = draw(st.sampled_from([0, 1, 1.5, 2, 2.5, 3, 3.4]))  # cv2 rounds it half to even
-    gap = round(max_gap)
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    maps = ((rng.random((count, height, width)) < draw(st.sampled_from([0.0, 0.02, 0.1]))) * 255).astype(np.uint8)
     for edges in maps:
-        if not draw(st.booleans()) and count > 1:
-            continue
-        column, length = draw(st.integers(0, width - 1)), draw(st.integers(1, height))
-        y = draw(st.integers(0, height - length))
-        edges[y:y + length, column] = 255
-        if gap and length > gap + 2 and draw(st.booleans()):
-            hole = draw(st.integers(y + 1, y + length - gap - 1))
-            edges[hole:hole + draw(st.integers(1, gap)), column] = 0
-    min_length = draw(st.sampled_from([0, 1, 2.5, 3.5, 5, 7.4, 12, 20.5, 30]))
-    return maps, {"threshold": threshold, "min_line_length": min_length, "max_line_gap": max_gap}
+        for _ in range(draw(st.integers(0, 3))):
+            p, q = rng.integers(0, [width, height], 2), rng.integers(0, [width, height], 2)
+            cv2.line(edges, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), 255)
+    options = {"threshold": draw(st.integers(0, 12)),
+               "min_line_length": draw(st.sampled_from([0, 1, 2.5, 3.5, 5, 7.4, 12, 20.5, 30])),
+               "max_line_gap": draw(st.sampled_from([0, 1, 1.5, 2, 2.5, 3, 3.4]))}
+    return maps, options
 
 
 @settings(max_examples=examples(30), deadline=None)
-@given(case=_vertical_line_maps(), as_float=st.booleans(), four_d=st.booleans())
-def test_hough_lines_p_vertical_lines_equal_opencv(case, as_float, four_d):
+@given(case=_edge_maps(), as_float=st.booleans(), four_d=st.booleans())
+def test_hough_lines_p_equals_opencv(case, as_float, four_d):
     maps, options = case
     src = torch.from_numpy(maps)
     src = src.float() if as_float else src
@@ -152,8 +137,7 @@ def test_hough_lines_p_vertical_lines_equal_opencv(case, as_float, four_d):
         assert segments.dtype == torch.int32 and segments.dim() == 2 and segments.shape[1] == 4
         expected = _reference_opencv_houghlinesp(edges, 1, math.pi / 180, options["threshold"],
                                                  options["min_line_length"], options["max_line_gap"])
-        assert len(segments) == len(expected)
-        assert _segment_set(segments.numpy()) == _segment_set(expected)  # end points in cv2's order too
+        np.testing.assert_array_equal(segments.numpy(), expected)  # rows in cv2's order
 
 
 def test_hough_lines_p_empty_and_layout():
@@ -169,14 +153,14 @@ def test_hough_lines_p_empty_and_layout():
     assert cv.HoughLinesP(torch.from_numpy(edges)[None], 1, math.pi / 180, 22)[0].tolist() == [[7, 24, 7, 3]]
 
 
-def test_hough_lines_p_is_not_opencv_where_its_order_matters():
-    """A short horizontal line: cv2 ties it with the angles just below 90 degrees, walks the first
-    of them and leaves the row; this algorithm keeps the row (see HoughLinesP's Notes)."""
+def test_hough_lines_p_walks_off_a_short_horizontal_line_as_opencv_does():
+    """A short horizontal line: its partial votes tie with the angles just below 90 degrees, and
+    OpenCV walks the first of them, leaving the row after 20 pixels."""
     edges = np.zeros((37, 51), np.uint8)
     edges[15, 14:46] = 255
     expected = _reference_opencv_houghlinesp(edges, 1, math.pi / 180, 8, 7)
     got = cv.HoughLinesP(torch.from_numpy(edges)[None], 1, math.pi / 180, 8, minLineLength=7)[0].numpy()
-    assert expected.tolist() == [[14, 15, 33, 15]] and got.tolist() == [[14, 15, 45, 15]]
+    assert expected.tolist() == [[14, 15, 33, 15]] and got.tolist() == expected.tolist()
 
 
 @pytest.mark.parametrize("kwargs,match", [

@@ -6,10 +6,9 @@ same layout and dtype, equal bit for bit to the cv2 function applied to each ima
 are lists with one tensor per image, in OpenCV 5's layout (``(N, 2)``, ``(N, 3)``, ``(N, 4)``) and
 empty ``(0, k)`` tensors where cv2 returns ``None``.
 
-The one exception is :func:`HoughLinesP`: ``cv2.HoughLinesP`` visits the edge pixels in a
-pseudo-random order that decides its answer, so no batched algorithm reproduces it bit for bit;
-wirenet's deterministic version gives cv2's segments on isolated straight lines and differs
-elsewhere by the amounts measured in its docstring.
+:func:`HoughLinesP` included: ``cv2.HoughLinesP`` looks randomised, but its generator is seeded
+afresh on every call, and :func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`
+replays it.
 
 Only cv2's default border modes are offered (``BORDER_REFLECT_101`` for the filters,
 ``BORDER_REPLICATE`` inside Canny, ``BORDER_CONSTANT`` 0 for undistortion); ``ddepth`` must be
@@ -38,7 +37,7 @@ from wirenet.ops.canny import canny
 from wirenet.ops.filter2d import filter2d
 from wirenet.ops.gaussian_blur import gaussian_blur
 from wirenet.ops.hough import hough_lines
-from wirenet.ops.segments import hough_segments
+from wirenet.ops.hough_probabilistic import hough_lines_probabilistic
 from wirenet.ops.undistort import undistort as _undistort
 
 __all__ = ["GaussianBlur", "filter2D", "Canny", "HoughLines", "HoughLinesWithAccumulator", "HoughLinesP",
@@ -104,14 +103,14 @@ def HoughLinesWithAccumulator(image: torch.Tensor, rho: float, theta: float, thr
 
 def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
                 minLineLength: float = 0, maxLineGap: float = 0) -> list[torch.Tensor]:
-    """``cv2.HoughLinesP`` per image, deterministic: NOT bit-exact (cv2's answer is randomised).
+    """``cv2.HoughLinesP`` per image, bit for bit: the same segments in the same order.
 
     Non-zero pixels are edge points. The segments come from
-    :func:`wirenet.ops.segments.hough_segments` (every edge pixel goes to the strongest line
-    through it; see its Notes), with cv2's parameter rules: ``minLineLength`` and ``maxLineGap``
-    rounded half to even (``cvRound``), a ``threshold`` of 0 acting as 1, and each segment's end
-    points in the order cv2's walk reports them. Segments are ordered by their line's votes;
-    cv2's order is its visiting order.
+    :func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`, which replays OpenCV's
+    pseudo-random visiting order (its generator is seeded with ``2**64 - 1`` on every call) and
+    its walks; ``minLineLength`` and ``maxLineGap`` are rounded half to even as cv2's ``cvRound``
+    does. For a faster deterministic algorithm with the same parameters, not bit-exact, see
+    :func:`wirenet.ops.segments.hough_segments`.
 
     Args:
         image: ``(B, 1, H, W)`` or ``(B, H, W)`` tensor of 8-bit values (an edge map).
@@ -129,41 +128,22 @@ def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
         ValueError: a bad image or a parameter out of range, named in the message.
 
     Notes:
-        Measured against the installed cv2 (5.1), segment sets compared with their end points in
-        order (300 random maps each, 20-120 px sides, ``rho=1``, ``theta=pi/180``, ``threshold``
-        3-19, ``minLineLength`` 0-24, ``maxLineGap`` 0-3):
-
-        - one vertical 1-px line: identical on 300 of 300. cv2's answer does not depend on its
-          order there: every pixel it visits votes for the line's angle-0 cell, other cells get
-          subsets of those votes, and ties go to the first angle. ``tests/test_cv.py`` asserts
-          it (holes the gap rule bridges included); two such lines can already differ, when
-          cv2's partial votes favour a slanted cell through both;
-        - one horizontal line: 84.7 %; one 45-degree line: 81.3 %; one 135-degree line: 78.3 %.
-          cv2 walks the first cell whose partial count reaches ``threshold``, and for these a
-          neighbouring angle ties or leads (ties go to the smallest angle), so its walk leaves
-          the line and cuts or drops the segment; every pixel here goes to its line's full cell;
-        - one line at any angle (``cv2.line``): 48.3 %; one to three such lines: 28.3 %; one to
-          three vertical or horizontal lines: 84.3 %;
-        - random sparse edges (0.5-5 % of the pixels) plus one to three lines: 25.7 %; the edge
-          pixels on cv2's segments within 1 px of ours: 0.734 on average, the converse 0.660;
-          3.24 segments per map from cv2, 3.61 from this.
-
-        On photographs' edges (``cv2.Canny(img, 50, 150)``, ``threshold=30, minLineLength=20,
-        maxLineGap=3``) the same two coverages, with cv2 against itself after toggling one
-        corner pixel (another point count, so another visiting order) in brackets: camera
-        0.61 / 0.56 (0.59 / 0.56), coins 0.56 / 0.62 (0.62 / 0.65), text 0.84 / 0.78
-        (0.77 / 0.76), astronaut 0.46 / 0.51 (0.45 / 0.47), page 0.92 / 0.83 (0.81 / 0.83);
-        segment counts cv2 vs this 310 / 295, 148 / 140, 58 / 64, 147 / 141, 167 / 201. That is,
-        where cv2 depends on its order this is about as far from it as cv2 is from itself.
+        Measured against the installed cv2 (5.1) by ``tests/test_hough_probabilistic.py`` and
+        ``tests/test_cv.py``: identical arrays, rows in order, on 1,040 hypothesis-drawn batches of
+        random and drawn-line maps (1-80 px sides, ``rho`` 0.5-2, ``theta`` 0.003-0.035,
+        ``threshold`` 0-30, ``minLineLength`` 0-30, ``maxLineGap`` 0-6), on five photographs'
+        Canny edges and on the twin's edge maps of all four methods, at 800 x 600 and at
+        4000 x 3000.
 
     Example:
         >>> import cv2, numpy as np, torch
         >>> edges = np.zeros((2, 40, 60), np.uint8)
         >>> edges[1, 5:35, 10] = edges[1, 0:20, 40] = 255  # two vertical lines in the second image
+        >>> _ = cv2.line(edges[1], (0, 39), (59, 10), 255)
         >>> [s.tolist() for s in HoughLinesP(torch.from_numpy(edges), 1, np.pi / 180, 10, minLineLength=10)]
-        [[], [[10, 34, 10, 5], [40, 19, 40, 0]]]
-        >>> sorted(cv2.HoughLinesP(edges[1], 1, np.pi / 180, 10, minLineLength=10).tolist())
-        [[10, 34, 10, 5], [40, 19, 40, 0]]
+        [[], [[2, 38, 43, 18], [10, 33, 10, 5], [40, 18, 40, 0]]]
+        >>> cv2.HoughLinesP(edges[1], 1, np.pi / 180, 10, minLineLength=10).tolist()
+        [[2, 38, 43, 18], [10, 33, 10, 5], [40, 18, 40, 0]]
     """
     rho = _positive(rho, "rho")
     theta = _positive(theta, "theta")
@@ -176,8 +156,8 @@ def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
             raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
         lengths.append(round(value))  # cvRound: half to even, as Python's round
     batch, _ = _prepare(image, "image")
-    return hough_segments(batch, rho=rho, theta=theta, threshold=max(1, int(threshold)),
-                          min_line_length=lengths[0], max_line_gap=lengths[1], opencv_end_order=True)
+    return hough_lines_probabilistic(batch, rho=rho, theta=theta, threshold=int(threshold),
+                                     min_line_length=lengths[0], max_line_gap=lengths[1])
 
 
 def _positive(value, name: str) -> float:

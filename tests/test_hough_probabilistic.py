@@ -1,0 +1,160 @@
+"""hough_lines_probabilistic against the installed cv2.HoughLinesP: the same segments, in the same
+order, on random maps, drawn lines, photographs' edges and the twin's edge maps."""
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+import skimage.data
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from budget import examples
+from wirenet import paper, reference, synth
+from wirenet.ops.hough_probabilistic import HoughLinesProbabilistic, hough_lines_probabilistic, opencv_visit_order
+
+DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+
+
+def _reference_opencv_hough_lines_p(edges_u8: np.ndarray, *, rho=1.0, theta=math.pi / 180, threshold,
+                                    min_line_length=0, max_line_gap=0) -> np.ndarray:
+    """What the installed OpenCV says, as (N, 4) int32 (4.x returns (N, 1, 4) or None, 5.x (N, 4))."""
+    lines = cv2.HoughLinesP(edges_u8, rho, theta, threshold, minLineLength=min_line_length, maxLineGap=max_line_gap)
+    return np.zeros((0, 4), np.int32) if lines is None else lines.reshape(-1, 4).astype(np.int32)
+
+
+def _assert_equal_to_opencv(edges_u8: np.ndarray, device: str = "cpu", as_float: bool = False, **options) -> int:
+    """The function and the module on a (B, H, W) uint8 batch, each image against cv2, rows in order.
+    Returns the number of segments compared."""
+    batch = torch.from_numpy(edges_u8)[:, None].to(device)
+    if as_float:
+        batch = batch.float()
+    got = hough_lines_probabilistic(batch, **options)
+    from_module = HoughLinesProbabilistic(**options)(batch)
+    assert len(got) == len(from_module) == edges_u8.shape[0]
+    compared = 0
+    for edges, a, b in zip(edges_u8, got, from_module):
+        assert a.dtype == torch.int32 and a.dim() == 2 and a.shape[1] == 4 and a.device.type == batch.device.type
+        assert torch.equal(a, b)
+        expected = _reference_opencv_hough_lines_p(edges, **options)
+        np.testing.assert_array_equal(a.cpu().numpy(), expected)
+        compared += len(expected)
+    return compared
+
+
+@st.composite
+def _edge_maps(draw):
+    """One to three maps: random sparse or dense pixels, plus lines at any angle (cv2.line),
+    sometimes with holes; rho and theta off OpenCV's usual 1 px and 1 degree too."""
+    count, height, width = draw(st.integers(1, 3)), draw(st.integers(1, 80)), draw(st.integers(1, 80))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    maps = (rng.random((count, height, width)) < draw(st.sampled_from([0.0, 0.01, 0.05, 0.2, 0.5]))) * 255
+    maps = maps.astype(np.uint8)
+    for edges in maps:
+        for _ in range(draw(st.integers(0, 4))):
+            p, q = rng.integers(0, [width, height], 2), rng.integers(0, [width, height], 2)
+            cv2.line(edges, (int(p[0]), int(p[1])), (int(q[0]), int(q[1])), 255)
+        if draw(st.booleans()):
+            edges[rng.random(edges.shape) < 0.1] = 0
+    options = dict(rho=draw(st.sampled_from([1.0, 1.0, 0.5, 1.5, 2.0])),
+                   theta=draw(st.sampled_from([math.pi / 180, math.pi / 180, math.pi / 90, 0.01, 0.003])),
+                   threshold=draw(st.integers(0, 30)), min_line_length=draw(st.integers(0, 30)),
+                   max_line_gap=draw(st.integers(0, 6)))
+    return maps, options
+
+
+@settings(max_examples=examples(40), deadline=None)
+@given(case=_edge_maps(), as_float=st.booleans())
+def test_equals_opencv_on_random_maps(case, as_float):
+    maps, options = case
+    _assert_equal_to_opencv(maps, as_float=as_float, **options)
+
+
+def test_visiting_order_is_opencvs():
+    """Isolated points in distinct columns, threshold 1: cv2 emits one point segment per visit, so
+    its output order is its visiting order."""
+    rng = np.random.default_rng(3)
+    count = 300
+    columns = rng.permutation(600)[:count] * 2
+    rows = rng.integers(0, 40, count)
+    edges = np.zeros((40, 1200), np.uint8)
+    edges[rows, columns] = 255
+    listed = np.flatnonzero(edges.ravel())  # row-major, as OpenCV lists them
+    visited = _reference_opencv_hough_lines_p(edges, threshold=1)
+    assert len(visited) == count and (visited[:, 0] == visited[:, 2]).all() and (visited[:, 1] == visited[:, 3]).all()
+    expected = [int(np.flatnonzero(listed == y * 1200 + x)[0]) for x, y in visited[:, :2]]
+    assert opencv_visit_order(count).tolist() == expected
+    assert sorted(expected) == list(range(count))
+    assert opencv_visit_order(0).tolist() == []
+
+
+@pytest.mark.parametrize("name", ["camera", "coins", "text", "astronaut", "page"])
+def test_equals_opencv_on_photographs(name):
+    image = getattr(skimage.data, name)()
+    image = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY) if image.ndim == 3 else image
+    edges = cv2.Canny(np.ascontiguousarray(image), 50, 150)
+    compared = _assert_equal_to_opencv(edges[None], threshold=30, min_line_length=20, max_line_gap=3)
+    assert compared > 20  # the photographs hold many segments: the comparison is not vacuous
+
+
+@pytest.mark.parametrize("preset", paper.METHODS)
+def test_equals_opencv_on_the_twins_edge_maps(preset):
+    """The paper's HoughLinesP parameters on the edges the reference pipeline feeds it, 800 x 600."""
+    maps, compared = [], 0
+    for view in paper.VIEWS:
+        image = synth.render_frame(view, 1 + paper.VIEWS.index(view), 40, scale=0.2, seed=77)[0]
+        params = reference.paper_params(preset, view).for_width(image.shape[1])
+        edges = cv2.Canny(reference.preprocess(image, params), params.canny_low, params.canny_high)
+        compared += _assert_equal_to_opencv(edges[None], rho=params.hough_rho, theta=params.hough_theta,
+                                            threshold=params.hough_threshold, min_line_length=params.min_line_length,
+                                            max_line_gap=params.max_line_gap)
+        maps.append(edges)
+    assert compared > 0
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("view", paper.VIEWS)
+def test_equals_opencv_on_full_resolution_twin_frames(view):
+    image = synth.render_frame(view, 3, 211, scale=1.0, seed=78)[0]
+    for preset in ("gch", "gsch", "gech"):
+        params = reference.paper_params(preset, view).for_width(image.shape[1])
+        edges = cv2.Canny(reference.preprocess(image, params), params.canny_low, params.canny_high)
+        _assert_equal_to_opencv(edges[None], rho=params.hough_rho, theta=params.hough_theta,
+                                threshold=params.hough_threshold, min_line_length=params.min_line_length,
+                                max_line_gap=params.max_line_gap)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_batches_are_independent(device):
+    rng = np.random.default_rng(5)
+    maps = ((rng.random((3, 50, 70)) < 0.08) * 255).astype(np.uint8)
+    cv2.line(maps[1], (3, 2), (60, 45), 255)
+    maps[2] = 0
+    options = dict(threshold=6, min_line_length=8, max_line_gap=2)
+    together = hough_lines_probabilistic(torch.from_numpy(maps)[:, None].to(device), **options)
+    for edges, segments in zip(maps, together):
+        alone = hough_lines_probabilistic(torch.from_numpy(edges)[None, None].to(device), **options)[0]
+        assert torch.equal(segments, alone)
+    assert together[2].shape == (0, 4)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    ({"rho": 0.0}, "rho"), ({"rho": float("nan")}, "rho"), ({"theta": -1.0}, "theta"), ({"theta": 7.0}, "theta"),
+    ({"threshold": 2.5}, "threshold"), ({"threshold": True}, "threshold"), ({"threshold": -1}, "threshold"),
+    ({"min_line_length": -1}, "min_line_length"), ({"max_line_gap": 1.5}, "max_line_gap"),
+])
+def test_bad_arguments_are_named(kwargs, match):
+    options = {"threshold": 5} | kwargs
+    with pytest.raises(ValueError, match=match):
+        hough_lines_probabilistic(torch.zeros(1, 1, 8, 8), **options)
+
+
+def test_bad_edge_maps_are_named():
+    with pytest.raises(ValueError, match="edges"):
+        hough_lines_probabilistic(torch.zeros(8, 8), threshold=5)
+    with pytest.raises(ValueError, match="edges"):
+        hough_lines_probabilistic(torch.full((1, 1, 4, 4), float("nan")), threshold=5)
+    with pytest.raises(ValueError, match="count"):
+        opencv_visit_order(-1)

@@ -1,0 +1,424 @@
+"""``cv2.HoughLinesP`` bit for bit: OpenCV's sequential randomised algorithm, replayed in tensor chunks.
+
+:func:`hough_lines_probabilistic` returns the segments ``cv2.HoughLinesP`` returns, in its order,
+for every image of a batch. OpenCV's algorithm looks random but is a pure function of the edge
+map: each call seeds a fresh multiply-with-carry generator with ``2**64 - 1`` and draws the edge
+points from it, so the visiting order depends only on the number of edge points. This module
+computes that order, then runs OpenCV's state machine over it (votes, walks, cleared pixels,
+removed votes) with tensor operations on chunks of points, checking that each chunk's points
+could not have seen each other's walks and replaying from the first one that could.
+
+For a faster deterministic algorithm with the same parameters (not bit-exact) see
+:func:`wirenet.ops.segments.hough_segments`.
+
+Example:
+    >>> import cv2, numpy as np
+    >>> edges = np.zeros((60, 80), np.uint8)
+    >>> edges[5:55, 12] = 255
+    >>> _ = cv2.line(edges, (20, 50), (75, 10), 255)
+    >>> ours = hough_lines_probabilistic(torch.from_numpy(edges)[None, None], threshold=20,
+    ...                                  min_line_length=15, max_line_gap=2)[0]
+    >>> ours.tolist() == cv2.HoughLinesP(edges, 1, np.pi / 180, 20, minLineLength=15, maxLineGap=2).tolist()
+    True
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import torch
+from torch import nn
+
+from wirenet.ops._checks import check_image_batch
+
+__all__ = ["hough_lines_probabilistic", "HoughLinesProbabilistic", "opencv_visit_order"]
+
+_RNG_MULTIPLIER = 4164903690  # OpenCV's CV_RNG_COEFF
+_LOW32 = 0xFFFFFFFF
+_SHIFT = 16  # the walk's fixed point: 16.16
+#: chunk sizes, in points: a chunk grows while its points do not interact and shrinks when they do.
+_FIRST_CHUNK, _MIN_CHUNK, _MAX_CHUNK = 512, 32, 16384
+#: steps of a walk computed at first (at least min_line_length + max_line_gap + 2).
+_FIRST_STEPS = 32
+#: (point, angle) votes computed at a time when finding the cells that can reach the threshold.
+_PAIRS_PER_CHUNK = 1 << 22
+
+
+class _Grid(NamedTuple):
+    num_angle: int
+    num_rho: int
+    tab_cos: torch.Tensor  # (Θ,) float32, cos(n theta) / rho
+    tab_sin: torch.Tensor  # (Θ,) float32, sin(n theta) / rho
+
+
+def _grid(height: int, width: int, rho: float, theta: float, device: torch.device) -> _Grid:
+    # HoughLinesProbabilistic takes rho and theta as float, so its arithmetic starts from float32 values.
+    rho32, theta32 = np.float32(rho), np.float32(theta)
+    irho = np.float32(1) / rho32
+    num_angle = round(math.pi / float(theta32))  # cvRound(CV_PI / theta), in double
+    num_rho = round(float(np.float32((width + height) * 2 + 1) / rho32))  # int / float: a float32 quotient
+    if num_angle < 1:
+        raise ValueError(f"theta must be at most about 2 pi (OpenCV's grid needs one angle), got {theta!r}")
+    # (float)(cos((double)n * theta) * irho), with the C library's cos, as OpenCV computes it
+    cos = [math.cos(n * float(theta32)) * float(irho) for n in range(num_angle)]
+    sin = [math.sin(n * float(theta32)) * float(irho) for n in range(num_angle)]
+    return _Grid(num_angle, num_rho, torch.tensor(cos, dtype=torch.float32, device=device),
+                 torch.tensor(sin, dtype=torch.float32, device=device))
+
+
+def opencv_visit_order(count: int) -> torch.Tensor:
+    """The order in which ``cv2.HoughLinesP`` visits ``count`` edge points.
+
+    OpenCV lists the edge points row by row, then draws ``idx = rng.uniform(0, remaining)`` and
+    moves the last remaining point into the drawn one's place, with a generator seeded
+    ``2**64 - 1``: ``state = (state mod 2**32) * 4164903690 + state div 2**32``, ``next() =
+    state mod 2**32``, ``uniform(0, n) = next() mod n``. The order depends on ``count`` alone.
+
+    Returns:
+        ``(count,)`` int64: entry ``k`` is the row-major index of the edge point visited ``k``-th.
+
+    Example:
+        >>> opencv_visit_order(6).tolist()
+        [3, 4, 0, 5, 1, 2]
+    """
+    if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+        raise ValueError(f"count must be an integer >= 0, got {count!r}")
+    remaining = list(range(count))
+    order = [0] * count
+    state = (1 << 64) - 1
+    multiplier, low32 = _RNG_MULTIPLIER, _LOW32
+    for k in range(count):
+        n = count - k
+        state = (state & low32) * multiplier + (state >> 32)
+        drawn = (state & low32) % n
+        order[k] = remaining[drawn]
+        remaining[drawn] = remaining[n - 1]
+    return torch.tensor(order, dtype=torch.long)
+
+
+class _Walks(NamedTuple):
+    ends: torch.Tensor  # (E, 2, 2) int64: per walk and direction the end's (x, y)
+    walk: torch.Tensor  # (M,) int64: the walk each cleared pixel belongs to
+    pixel: torch.Tensor  # (M,) int64: flat index of the pixel (edge pixels between the two ends)
+    unfinished: torch.Tensor | None  # (E,) bool: a direction did not stop within the steps computed
+
+
+def _walks(mask: torch.Tensor, height: int, width: int, x: torch.Tensor, y: torch.Tensor,
+           tab_a: torch.Tensor, tab_b: torch.Tensor, max_line_gap: int, steps: int) -> _Walks:
+    """OpenCV's two walks from points ``(x, y)`` along direction ``(a, b) = (-sin, cos)`` (float32),
+    in 16.16 fixed point, over ``mask`` as it is now: where each stops, and the edge pixels it
+    clears (those from the point to the last edge pixel before the stop, in both directions)."""
+    device = x.device
+    flat_step = tab_a.abs() > tab_b.abs()  # OpenCV's xflag: one column per step
+    one = torch.ones_like(x)
+    # the minor axis' increment, cvRound(b * 2**16 / |a|) in float32 (the other denominator is unused)
+    minor = torch.where(flat_step, tab_b, tab_a) * float(1 << _SHIFT) / torch.where(flat_step, tab_a, tab_b).abs()
+    minor = torch.round(minor).long()
+    dx = torch.where(flat_step, torch.where(tab_a > 0, one, -one), minor)
+    dy = torch.where(flat_step, minor, torch.where(tab_b > 0, one, -one))
+    half = 1 << (_SHIFT - 1)
+    x0 = torch.where(flat_step, x, (x << _SHIFT) + half)
+    y0 = torch.where(flat_step, (y << _SHIFT) + half, y)
+    t = torch.arange(steps, device=device)
+    sign = torch.tensor([1, -1], device=device)
+    tt = (sign[:, None] * t[None, :])[None]  # (1, 2, T)
+    fx = x0[:, None, None] + tt * dx[:, None, None]
+    fy = y0[:, None, None] + tt * dy[:, None, None]
+    fs = flat_step[:, None, None]
+    px = torch.where(fs, fx, fx >> _SHIFT)
+    py = torch.where(fs, fy >> _SHIFT, fy)
+    inside = (px >= 0) & (px < width) & (py >= 0) & (py < height)
+    pixel = torch.where(inside, py * width + px, torch.zeros_like(px))
+    edge = mask[pixel] & inside
+    # the walk reads step t unless it left the image; it stops there, or after max_line_gap + 1
+    # empty steps in a row; its end is the last edge pixel before the stop
+    last_edge = torch.cummax(torch.where(edge, t, torch.full_like(t, -1)), dim=-1).values
+    stop = ~inside | (t - last_edge > max_line_gap)
+    stopped = stop.any(dim=-1)
+    stop_at = torch.where(stopped, stop.to(torch.int8).argmax(dim=-1),
+                          torch.full_like(stopped, steps - 1, dtype=torch.long))
+    end_t = last_edge.gather(-1, stop_at[..., None])[..., 0]  # (E, 2)
+    ends = torch.stack([px.gather(-1, end_t.clamp(min=0)[..., None])[..., 0],
+                        py.gather(-1, end_t.clamp(min=0)[..., None])[..., 0]], dim=-1)
+    cleared = edge & (t <= end_t[..., None])
+    cleared[:, 1, 0] = False  # the point itself is walked in both directions
+    walk = torch.nonzero(cleared, as_tuple=True)[0]
+    return _Walks(ends, walk, pixel[cleared], ~stopped.all(dim=1))
+
+
+def _live_pairs(order: torch.Tensor, cells, num_angle: int, num_cells: int, threshold: int):
+    """The (point, angle) votes that can matter, by visiting order and then angle.
+
+    A cell whose votes from all the edge points stay below ``threshold`` never starts a walk (a
+    walk needs ``threshold`` votes, and votes are only ever a subset of them less removals), so
+    its votes need not be counted. Returns the points with at least one such vote (indices into
+    ``order``), and per vote its point (an index into those), its angle and its flat cell.
+    """
+    device = order.device
+    step = max(1, _PAIRS_PER_CHUNK // num_angle)
+    count = order.numel()
+    cached = cells(order) if count <= step else None
+    total = torch.zeros(num_cells, dtype=torch.int32, device=device)
+    for start in range(0, count, step):
+        c = cached if cached is not None else cells(order[start:start + step])
+        total.index_add_(0, c.flatten(), torch.ones(c.numel(), dtype=torch.int32, device=device))
+    point, angle, cell = [], [], []
+    for start in range(0, count, step):
+        c = cached if cached is not None else cells(order[start:start + step])
+        p, n = torch.nonzero(total.take(c) >= threshold, as_tuple=True)
+        point.append(p + start)
+        angle.append(n)
+        cell.append(c[p, n])
+    point, angle, cell = torch.cat(point), torch.cat(angle), torch.cat(cell)
+    live, rank = torch.unique_consecutive(point, return_inverse=True)
+    return live, rank, angle, cell
+
+
+def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length: int,
+               max_line_gap: int) -> torch.Tensor:
+    """``cv2.HoughLinesP`` on one ``(H, W)`` edge map (non-zero = edge): ``(N, 4)`` int32."""
+    height, width = edge.shape
+    device = edge.device
+    empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
+    mask = (edge != 0).flatten()
+    points = torch.nonzero(mask, as_tuple=True)[0]
+    count = points.numel()
+    if count == 0:
+        return empty
+    order = points[opencv_visit_order(count).to(device)]
+    num_angle, num_rho = grid.num_angle, grid.num_rho
+    # flat accumulator index of angle n's row plus the offset of rho = 0
+    row_base = (torch.arange(num_angle, device=device) * num_rho + (num_rho - 1) // 2).to(torch.int32)
+
+    def cells(flat_pixels: torch.Tensor) -> torch.Tensor:
+        # OpenCV's float32 vote: cvRound(x * cos_n + y * sin_n), two rounded products and a rounded sum
+        xf = (flat_pixels % width).to(torch.float32)[:, None]
+        yf = (flat_pixels // width).to(torch.float32)[:, None]
+        position = xf * grid.tab_cos
+        position += yf * grid.tab_sin
+        return torch.round_(position).to(torch.int32).add_(row_base).long()
+
+    live, pair_rank, pair_angle, pair_cell = _live_pairs(order, cells, num_angle, num_angle * num_rho,
+                                                         max(threshold, 1))
+    num_live = live.numel()
+    if num_live == 0:
+        return empty
+    live_pixel = order[live]
+    pair_start = torch.searchsorted(pair_rank, torch.arange(num_live + 1, device=device)).tolist()
+    pair_start_t = torch.tensor(pair_start, device=device)
+    live_sorted, live_by_pixel = torch.sort(live_pixel)
+
+    def live_cells_of(flat_pixels: torch.Tensor) -> torch.Tensor:
+        # the votes that can matter of these pixels (an accepted line takes them out)
+        where = torch.searchsorted(live_sorted, flat_pixels).clamp(max=num_live - 1)
+        rank = live_by_pixel[where[live_sorted[where] == flat_pixels]]
+        first, length = pair_start_t[rank], pair_start_t[rank + 1] - pair_start_t[rank]
+        offsets = torch.cumsum(length, 0) - length
+        within = torch.arange(int(length.sum()), device=device) - torch.repeat_interleave(offsets, length)
+        return pair_cell[torch.repeat_interleave(first, length) + within]
+
+    acc = torch.zeros(num_angle * num_rho, dtype=torch.int32, device=device)
+    lines: list[torch.Tensor] = []
+    full_steps = max(height, width) + 1  # a walk leaves the image within this many steps
+    short_steps = max(min_line_length + max_line_gap + 2, _FIRST_STEPS)
+    position, chunk = 0, _FIRST_CHUNK
+    while position < num_live:
+        stop = min(position + chunk, num_live)
+        pixel = live_pixel[position:stop]
+        valid = mask[pixel]
+        pairs = slice(pair_start[position], pair_start[stop])
+        local = pair_rank[pairs] - position  # the pair's point, within the chunk
+        keep = torch.nonzero(valid[local], as_tuple=True)[0]
+        if keep.numel() == 0:
+            position = stop
+            continue
+        local, angle, flat = local[keep], pair_angle[pairs][keep], pair_cell[pairs][keep]
+        acc.index_add_(0, flat, torch.ones_like(flat, dtype=torch.int32))  # every vote, for now
+        after = acc.take(flat)
+        hot = torch.nonzero(after >= threshold, as_tuple=True)[0]
+        n_points = stop - position
+        if hot.numel() == 0:  # no point of the chunk reaches the threshold: it is done
+            position = stop
+            chunk = min(2 * chunk, _MAX_CHUNK)
+            continue
+        # A point sees the chunk's earlier votes, not its later ones: in a cell that reaches the
+        # threshold, take off the votes of the pairs after it (pairs are in visiting order).
+        hot_cells, by_cell = torch.sort(flat[hot], stable=True)
+        n_hot = hot.numel()
+        index = torch.arange(n_hot, device=device)
+        is_last = torch.ones(n_hot, dtype=torch.bool, device=device)
+        is_last[:-1] = hot_cells[1:] != hot_cells[:-1]
+        group_end = torch.where(is_last, index, torch.full_like(index, n_hot))
+        group_end = torch.flip(torch.cummin(torch.flip(group_end, [0]), 0).values, [0])
+        later = torch.empty_like(index)
+        later[by_cell] = group_end - index
+        value = torch.full_like(flat, threshold - 1)
+        value[hot] = after[hot].long() - later
+        floor = torch.full((n_points,), threshold - 1, dtype=torch.long, device=device)
+        best = floor.scatter_reduce(0, local, value, "amax")
+        events = torch.nonzero(best >= threshold, as_tuple=True)[0]  # chunk positions, in order
+        if events.numel() == 0:
+            position = stop
+            chunk = min(2 * chunk, _MAX_CHUNK)
+            continue
+        # OpenCV keeps the first angle with the most votes (pairs are by angle within a point)
+        is_best = torch.nonzero((value == best[local]) & (value >= threshold), as_tuple=True)[0]
+        first = torch.full((n_points,), flat.numel(), dtype=torch.long, device=device)
+        first.scatter_reduce_(0, local[is_best], is_best, "amin")
+        walk_angle = angle[first[events]]
+        start = pixel[events]
+        # A walk that goes on for min_line_length + max_line_gap + 2 steps is accepted (it has an
+        # end that far), and no walk after the first accepted one matters: walk that far first,
+        # then the first accepted walk in full if it went on.
+        walks = _walks(mask, height, width, start % width, start // width, -grid.tab_sin[walk_angle],
+                       grid.tab_cos[walk_angle], max_line_gap, min(short_steps, full_steps))
+        extent = (walks.ends[:, 1] - walks.ends[:, 0]).abs().amax(dim=1)
+        accepted = torch.nonzero((extent >= min_line_length) | walks.unfinished, as_tuple=True)[0]
+        if accepted.numel() > 0:
+            line = int(accepted[0])
+            events = events[:line + 1]
+            kept_pairs = walks.walk <= line
+            walk, walk_pixel, ends = walks.walk[kept_pairs], walks.pixel[kept_pairs], walks.ends[:line + 1]
+            if walks.unfinished[line]:
+                full = _walks(mask, height, width, start[line:line + 1] % width, start[line:line + 1] // width,
+                              -grid.tab_sin[walk_angle[line:line + 1]], grid.tab_cos[walk_angle[line:line + 1]],
+                              max_line_gap, full_steps)
+                last = walk != line
+                walk = torch.cat([walk[last], full.walk + line])
+                walk_pixel = torch.cat([walk_pixel[last], full.pixel])
+                ends = torch.cat([ends[:line], full.ends])
+            walks = _Walks(ends, walk, walk_pixel, None)
+            accepted = accepted[:1]
+        # The chunk's speculation holds for its points before the first one that a walk of the
+        # chunk would have changed: the point after an accepted line (the line removes votes), the
+        # point of a walk that shares a cleared pixel with an earlier walk (it would have stopped
+        # elsewhere), a point cleared by the walk of an earlier point (it would not have voted).
+        bound = n_points
+        if accepted.numel() > 0:
+            bound = int(events[accepted[0]]) + 1
+        if walks.pixel.numel() > 0:
+            # sorted by pixel, then walk: a pixel's first entry holds the first walk that clears it
+            n_walks = events.numel()
+            key = torch.sort(walks.pixel * n_walks + walks.walk).values
+            by_pixel, walk_of = key // n_walks, key % n_walks
+            repeat = torch.nonzero(by_pixel[1:] == by_pixel[:-1], as_tuple=True)[0]
+            if repeat.numel() > 0:
+                bound = min(bound, int(events[walk_of[repeat + 1].min()]))
+            voters = torch.nonzero(valid, as_tuple=True)[0]
+            where = torch.searchsorted(by_pixel, pixel[voters]).clamp(max=by_pixel.numel() - 1)
+            hit = torch.nonzero(by_pixel[where] == pixel[voters], as_tuple=True)[0]
+            cleared_by = walk_of[where[hit]]
+            noticed = voters[hit][events[cleared_by] < voters[hit]]
+            if noticed.numel() > 0:
+                bound = min(bound, int(noticed.min()))
+        if bound < n_points:
+            undone = flat[local >= bound]
+            acc.index_add_(0, undone, torch.full_like(undone, -1, dtype=torch.int32))
+            kept = int(torch.searchsorted(events, events.new_tensor([bound]))[0])  # walks of points before it
+            mask[walks.pixel[walks.walk < kept]] = False
+            chunk = min(max(2 * bound, chunk // 2, _MIN_CHUNK), _MAX_CHUNK)
+        else:
+            kept = events.numel()
+            mask[walks.pixel] = False
+            chunk = min(2 * chunk, _MAX_CHUNK)
+        position += bound
+        if accepted.numel() > 0 and int(accepted[0]) < kept:
+            line = int(accepted[0])
+            removed_cells = live_cells_of(walks.pixel[walks.walk == line])
+            acc.index_add_(0, removed_cells, torch.full_like(removed_cells, -1, dtype=torch.int32))
+            end = walks.ends[line]
+            lines.append(torch.stack([end[0, 0], end[0, 1], end[1, 0], end[1, 1]]))
+    if not lines:
+        return empty
+    return torch.stack(lines).to(torch.int32)
+
+
+def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math.pi / 180,
+                              threshold: int, min_line_length: int = 0, max_line_gap: int = 0) -> list[torch.Tensor]:
+    """``cv2.HoughLinesP`` on each image of a batch, bit for bit.
+
+    Args:
+        edges: ``(B, 1, H, W)`` edge map; non-zero pixels are edge points (any real dtype).
+        rho: ρ resolution in pixels (> 0).
+        theta: θ resolution in radians (> 0).
+        threshold: a point starts a walk once its line has this many votes (an integer >= 0).
+        min_line_length: a walked segment is kept when ``|x2 - x1|`` or ``|y2 - y1|`` is at
+            least this (an integer >= 0; ``cv2.HoughLinesP`` rounds its ``minLineLength``).
+        max_line_gap: a walk goes on over at most this many empty steps (an integer >= 0).
+
+    Returns:
+        Per image an ``(N, 4)`` int32 tensor ``x1, y1, x2, y2`` on ``edges``' device: the rows of
+        ``cv2.HoughLinesP``'s result, in its order.
+
+    Raises:
+        TypeError, ValueError: a bad edge map or parameters out of range (named in the message).
+
+    Notes:
+        OpenCV's algorithm (``modules/imgproc/src/hough.cpp``, ``HoughLinesProbabilistic``):
+        visit the edge points in the order of :func:`opencv_visit_order`; skip a point an earlier
+        walk cleared; else vote it into the ``(Θ, R)`` accumulator (``numangle = round(pi /
+        theta)``, ``numrho = round((2 (W + H) + 1) / rho)``, tables ``float(cos(n theta) / rho)``)
+        and find its first angle with the most votes. At ``threshold`` votes or more, walk from
+        the point both ways along that line in 16.16 fixed point, each way until the image border
+        or more than ``max_line_gap`` empty steps; clear the edge pixels walked up to each end,
+        and if the ends are ``min_line_length`` apart along x or y, emit the segment and take the
+        cleared pixels' votes out of the accumulator (also those of pixels not yet visited).
+
+        Here a chunk of points is processed at once: all its valid points vote, each seeing the
+        votes of the chunk's points before it (a sort by cell); the points reaching
+        ``threshold`` walk in parallel over the mask as it was at the chunk's start. That is
+        OpenCV's result as long as no walk could have changed what a later point of the chunk
+        did: it must not be accepted (it removes votes), share a cleared pixel with another walk,
+        or clear a later point of the chunk. The chunk is committed up to the first walk that
+        breaks this and processing goes on from the point after it. The chunk grows while
+        chunks hold and shrinks when they do not, so the work is a few tensor passes per accepted
+        line, plus the rejected walks that touch each other.
+
+        Cost: the visiting order is a Python loop (about 0.6 s per million edge points); the rest
+        is ``O(P Θ)`` for ``P`` visited points and the walks. Dense edge maps where most points
+        walk (a high-pass filtered photograph at a low ``threshold``) take several passes per
+        hundred points.
+
+    Example:
+        >>> edges = torch.zeros(1, 1, 40, 40)
+        >>> edges[0, 0, 2:38, 20] = 255
+        >>> hough_lines_probabilistic(edges, threshold=10, min_line_length=20)[0].tolist()
+        [[20, 37, 20, 2]]
+    """
+    check_image_batch(edges, "edges")
+    for name, value, minimum in (("threshold", threshold, 0), ("min_line_length", min_line_length, 0),
+                                 ("max_line_gap", max_line_gap, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+            raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    for name, value in (("rho", rho), ("theta", theta)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    _, _, height, width = edges.shape
+    grid = _grid(height, width, rho, theta, edges.device)
+    with torch.no_grad():
+        return [_one_image(image[0], grid, threshold, min_line_length, max_line_gap) for image in edges]
+
+
+class HoughLinesProbabilistic(nn.Module):
+    """Module form of :func:`hough_lines_probabilistic` (no learnable parameters; holds the options).
+
+    Example:
+        >>> layer = HoughLinesProbabilistic(threshold=10, min_line_length=20, max_line_gap=2)
+        >>> edges = torch.zeros(1, 1, 40, 40); edges[0, 0, :, 20] = 255
+        >>> layer(edges)[0].tolist()
+        [[20, 39, 20, 0]]
+    """
+
+    def __init__(self, *, threshold: int, min_line_length: int = 0, max_line_gap: int = 0, rho: float = 1.0,
+                 theta: float = math.pi / 180) -> None:
+        super().__init__()
+        self.options = dict(threshold=threshold, min_line_length=min_line_length, max_line_gap=max_line_gap,
+                            rho=rho, theta=theta)
+
+    def forward(self, edges: torch.Tensor) -> list[torch.Tensor]:
+        return hough_lines_probabilistic(edges, **self.options)
+
+    def extra_repr(self) -> str:
+        return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.options.items())
