@@ -3,15 +3,18 @@
     python bench/pipeline.py                                  # 4000x3000, all presets, 2 images, batch 2
     python bench/pipeline.py --sizes 1000x750 --images 8 --batches 1 4 8
     python bench/pipeline.py --device cuda --images 8 --batches 8
+    python bench/pipeline.py --segments tensor                # only the faster, not bit-exact segments
 
 Every implementation runs in its own subprocess on the same synthetic-twin frames (rendered once,
 before any timing), so that each process's peak resident memory (``getrusage`` max RSS) is its
 own; on CUDA the torch figure is ``torch.cuda.max_memory_allocated``. Prints a table and writes
-JSON records ``{preset, impl, size, batch, ms_per_image, ratio_vs_opencv, peak_memory_mb,
-first_call_ms}``: ``ms_per_image`` is the best of ``--repeats`` runs over all the images
+JSON records ``{preset, impl, segments, size, batch, ms_per_image, ratio_vs_opencv,
+peak_memory_mb, first_call_ms}``: ``ms_per_image`` is the best of ``--repeats`` runs over all the images
 (``ratio_vs_opencv > 1`` means the torch pipeline is faster), ``first_call_ms`` the first run,
 which includes any kernel compilation. ``opencv`` is :func:`wirenet.reference.detect` one image at
-a time, as the paper ran it; ``torch-<device>`` is :func:`wirenet.pipeline.detect_batch`.
+a time, as the paper ran it; ``torch-<device>`` is :func:`wirenet.pipeline.detect_batch` with each
+of ``--segments``: ``opencv`` (``cv2.HoughLinesP`` bit for bit, the presets' default) and
+``tensor`` (:func:`wirenet.ops.segments.hough_segments`, not bit-exact).
 """
 
 from __future__ import annotations
@@ -77,7 +80,7 @@ def worker(args: argparse.Namespace) -> None:
 
             pipeline = build_learnable("gch", VIEW, camera, frontend="cnn", device=device).eval()
         else:
-            pipeline = build_pipeline(args.preset, VIEW, camera, device=device)
+            pipeline = build_pipeline(args.preset, VIEW, camera, device=device, segments=args.segments)
         batches = [torch.from_numpy(frames[i:i + args.batch]).to(device) for i in range(0, len(frames), args.batch)]
         sync = (lambda: torch.cuda.synchronize()) if device.type == "cuda" else (lambda: None)  # noqa: E731
 
@@ -113,6 +116,8 @@ def main() -> None:
     parser.add_argument("--batches", nargs="+", type=int, default=[2], help="torch batch sizes")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--segments", nargs="+", default=["opencv", "tensor"], choices=["opencv", "tensor"],
+                        help="the torch presets' segments algorithms to time (default both)")
     parser.add_argument("--threads", type=int, default=None, help="torch and cv2 threads (default: all cores)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/pipeline.json")
     # internal: run one implementation in this process
@@ -120,9 +125,11 @@ def main() -> None:
     parser.add_argument("--impl", help=argparse.SUPPRESS)
     parser.add_argument("--preset", help=argparse.SUPPRESS)
     parser.add_argument("--batch", type=int, help=argparse.SUPPRESS)
+    parser.add_argument("--segment", dest="segments_one", help=argparse.SUPPRESS)
     parser.add_argument("--frames", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
+        args.segments = args.segments_one
         worker(args)
         return
     if args.device.startswith("cuda"):
@@ -132,34 +139,37 @@ def main() -> None:
             raise SystemExit(f"--device {args.device}: CUDA is not available on this machine")
     records = []
     opencv_ms = None  # the cnn rows compare with the opencv run before them
-    print(f"{'preset':6s} {'size':>10s} {'impl':>10s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s} "
+    print(f"{'preset':6s} {'size':>10s} {'impl':>10s} {'segments':>8s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s} "
           f"{'peak MB':>8s} {'first ms':>9s}")
     with tempfile.TemporaryDirectory() as folder:
         for size in args.sizes:
             width, height = map(int, size.lower().split("x"))
             frames = render(width, height, args.images, Path(folder))
             for preset in args.presets:
-                runs = [("opencv", 1)] * (preset != "cnn") + [(f"torch-{args.device.split(':')[0]}", b)
-                                                              for b in args.batches]
+                torch_impl = f"torch-{args.device.split(':')[0]}"
+                segment_modes = args.segments if preset != "cnn" else ["-"]
+                runs = [("opencv", "-", 1)] * (preset != "cnn") + [(torch_impl, mode, b) for mode in segment_modes
+                                                                   for b in args.batches]
                 opencv_ms = None if preset != "cnn" else opencv_ms
-                for impl, batch in runs:
+                for impl, mode, batch in runs:
                     command = [sys.executable, __file__, "--worker", "--impl", impl, "--preset", preset,
                                "--batch", str(batch), "--frames", str(frames), "--device", args.device,
-                               "--repeats", str(args.repeats)]
+                               "--repeats", str(args.repeats), "--segment", mode]
                     if args.threads:
                         command += ["--threads", str(args.threads)]
                     done = subprocess.run(command, capture_output=True, text=True)
                     if done.returncode != 0:  # e.g. out of memory at a large batch: report, go on
-                        print(f"{preset:6s} {size:>10s} {impl:>10s} {batch:5d}   failed: {done.stderr.strip()[-300:]}")
+                        print(f"{preset:6s} {size:>10s} {impl:>10s} {mode:>8s} {batch:5d}   failed: "
+                              f"{done.stderr.strip()[-300:]}")
                         continue
                     result = json.loads(done.stdout.strip().splitlines()[-1])
                     if impl == "opencv":
                         opencv_ms = result["ms_per_image"]
                     ratio = opencv_ms / result["ms_per_image"] if opencv_ms else float("nan")
-                    records.append(dict(preset=preset, impl=impl, size=size, batch=batch, ratio_vs_opencv=ratio,
-                                        **result))
-                    print(f"{preset:6s} {size:>10s} {impl:>10s} {batch:5d} {result['ms_per_image']:9.1f} {ratio:7.2f} "
-                          f"{result['peak_memory_mb']:8.0f} {result['first_call_ms']:9.0f}", flush=True)
+                    records.append(dict(preset=preset, impl=impl, segments=None if mode == "-" else mode, size=size,
+                                        batch=batch, ratio_vs_opencv=ratio, **result))
+                    print(f"{preset:6s} {size:>10s} {impl:>10s} {mode:>8s} {batch:5d} {result['ms_per_image']:9.1f} "
+                          f"{ratio:7.2f} {result['peak_memory_mb']:8.0f} {result['first_call_ms']:9.0f}", flush=True)
     import cv2
     import torch
 

@@ -1,11 +1,12 @@
 """The torch pipeline of the paper's methods against the reference engine (wirenet.reference).
 
-The stages up to Canny are bit-exact, so the engines differ only in the segments: OpenCV's
-HoughLinesP visits the edge points in a pseudo-random order, and in cluttered frames its own answer
-moves when that order changes (one more edge pixel in a corner is enough). Parity is therefore
-measured against OpenCV's order-to-order agreement: where OpenCV's averaged x does not depend on its
-order, the torch pipeline must give it; overall it must agree with OpenCV about as often as OpenCV
-agrees with itself under another order.
+Every stage of the presets is bit-exact, the segments included (``segments="opencv"`` replays
+cv2.HoughLinesP's visiting order), so their detections must equal the reference's exactly. The
+faster ``segments="tensor"`` gives every edge pixel to its strongest line instead; its parity is
+measured against OpenCV's order-to-order agreement: in cluttered frames OpenCV's own answer moves
+when its order changes (one more edge pixel in a corner is enough), so where OpenCV's averaged x
+does not depend on its order the tensor segments must give it, and overall they must agree with
+OpenCV about as often as OpenCV agrees with itself under another order.
 """
 
 import cv2
@@ -70,16 +71,18 @@ def _twin_frames(view: str, scale: float, count: int, seed: int = 0) -> np.ndarr
     return np.stack(frames)
 
 
-def _parity(scale: float, per_view: int, presets=paper.METHODS, views=paper.VIEWS, other_orders: int = 2):
+def _parity(scale: float, per_view: int, presets=paper.METHODS, views=paper.VIEWS, other_orders: int = 2,
+            segments: str = "tensor"):
     """Per (preset, view, frame): (torch agrees with OpenCV, OpenCV's answer is the same under
-    ``other_orders`` other visiting orders, fraction of those other orders agreeing with it)."""
+    ``other_orders`` other visiting orders, fraction of those other orders agreeing with it,
+    torch's detection equals OpenCV's exactly)."""
     rows = []
     for view in views:
         frames = _twin_frames(view, scale, per_view)
         camera = synth.view_camera(view)  # full size: the pipeline scales it to the frames
         for preset in presets:
             params = reference.paper_params(preset, view)
-            got = _detect_both(build_pipeline(preset, view, camera), frames)
+            got = _detect_both(build_pipeline(preset, view, camera, segments=segments), frames)
             for frame, detection in zip(frames, got):
                 expected = reference.detect(frame, camera, params)
                 assert _agree(_reference_opencv_detect(frame, camera, params), expected)  # the helper is the reference
@@ -87,16 +90,16 @@ def _parity(scale: float, per_view: int, presets=paper.METHODS, views=paper.VIEW
                           for k in range(other_orders)]
                 self_agreement = [_agree(o, expected) for o in others]
                 rows.append((preset, view, _agree(detection, expected), all(self_agreement),
-                             float(np.mean(self_agreement))))
+                             float(np.mean(self_agreement)) if others else 1.0, detection == expected))
     return rows
 
 
 def _summary(rows) -> str:
     agree = sum(r[2] for r in rows)
     stable = [r for r in rows if r[3]]
-    return (f"x within 1 px and found equal on {agree} of {len(rows)}; on OpenCV's order-stable frames "
-            f"{sum(r[2] for r in stable)} of {len(stable)}; OpenCV under other orders agrees with itself "
-            f"{np.mean([r[4] for r in rows]):.3f}")
+    return (f"x within 1 px and found equal on {agree} of {len(rows)}, equal detections on "
+            f"{sum(r[5] for r in rows)}; on OpenCV's order-stable frames {sum(r[2] for r in stable)} of "
+            f"{len(stable)}; OpenCV under other orders agrees with itself {np.mean([r[4] for r in rows]):.3f}")
 
 
 # --------------------------------------------------------------------------------------------- bit-exact front-end
@@ -161,10 +164,18 @@ def test_cropping_camera_reports_the_uncropped_frame():
 # --------------------------------------------------------------------------------------------- parity
 
 
-def test_parity_with_reference_on_twin_frames():
-    """Every preset and view on two twin frames each at 800 x 600 (32 detections). Measured: see
-    the assertion message; OpenCV's agreement with itself under four other visiting orders is
-    the yardstick, and where OpenCV's answer does not move with its order ours must equal it."""
+def test_presets_equal_the_reference_on_twin_frames():
+    """Every preset and view on one twin frame each at 800 x 600 (16 detections): found, x and
+    score equal to the reference engine's, exactly."""
+    rows = _parity(0.2, 1, other_orders=0, segments="opencv")
+    assert all(r[5] for r in rows), _summary(rows)
+
+
+def test_tensor_segments_agree_with_opencv_as_it_agrees_with_itself():
+    """Every preset and view on two twin frames each at 800 x 600 (32 detections) with
+    segments="tensor". Measured: see the assertion message; OpenCV's agreement with itself under
+    four other visiting orders is the yardstick, and where OpenCV's answer does not move with its
+    order ours must equal it."""
     rows = _parity(0.2, 2, other_orders=4)
     message = _summary(rows)
     print(message)
@@ -175,8 +186,11 @@ def test_parity_with_reference_on_twin_frames():
 
 @pytest.mark.slow
 def test_parity_with_reference_large():
-    """64 twin frames at 2000 x 1500 (16 per view), all presets: 256 detections. Measured: see
-    the assertion message (and the figures in wirenet.ops.segments.hough_segments' notes)."""
+    """64 twin frames at 2000 x 1500 (16 per view), all presets: 256 detections, equal to the
+    reference's with the default segments; with segments="tensor" see the assertion message (and
+    the figures in wirenet.ops.segments.hough_segments' notes)."""
+    exact = _parity(0.5, 16, other_orders=0, segments="opencv")
+    assert all(r[5] for r in exact), _summary(exact)
     rows = _parity(0.5, 16, other_orders=4)
     message = _summary(rows)
     print(message)

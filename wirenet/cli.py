@@ -85,6 +85,9 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
     detect.add_argument("--batch-size", type=_positive_int, default=8,
                         help="images per engine call; their rows are made durable together (default 8)")
+    detect.add_argument("--segments", choices=("opencv", "tensor"), default="opencv",
+                        help="the torch engine's segments for the paper's presets: opencv = cv2.HoughLinesP bit for "
+                             "bit (the opencv engine's answer), tensor = faster on dense edge maps, not bit-exact")
     detect.add_argument("--no-track", action="store_true",
                         help="no sequence prior: the default detector looks at every frame on its own (by default a "
                              "frame a few numbers after one with a wire is looked at again near that wire)")
@@ -214,7 +217,7 @@ def _detect(args, parser) -> int:
                              camera=camera, view=args.view, batch_size=args.batch_size, workers=args.workers,
                              overlays=args.overlays, overlay_which=args.overlay_which,
                              progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr),
-                             params=args.params, track=not args.no_track)
+                             params=args.params, track=not args.no_track, segments=args.segments)
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start

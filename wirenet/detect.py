@@ -58,7 +58,7 @@ class RunSummary:
 
 
 def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
-                params: str | os.PathLike | None = None, track: bool = True) -> Engine:
+                params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv") -> Engine:
     """The batched detector of ``preset`` on ``engine``.
 
     ``opencv`` runs :mod:`wirenet.reference` image by image (the paper's presets only);
@@ -66,7 +66,8 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
     (:mod:`wirenet.pipeline`) on whole batches, on ``device``. ``params``, a file from
     ``wirenet learn``, runs its learnt pipeline instead (:func:`wirenet.learn.params_engine`;
     torch only, ``preset`` unused). ``track``: the plumb-line detector's sequence prior
-    (:mod:`wirenet.track`).
+    (:mod:`wirenet.track`). ``segments``: the torch pipeline's lines stage for the paper's
+    presets (:data:`wirenet.pipeline.SEGMENTS`; ``"opencv"`` gives the reference's answer).
     """
     if params is not None:
         if engine != "torch":
@@ -89,6 +90,8 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
             return [reference.detect(image, camera, params) for image in images]
 
         return run_opencv
+    if segments not in ("opencv", "tensor"):
+        raise ValueError(f"--segments {segments!r}: choose opencv or tensor")
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device}: CUDA is not available on this machine")
     if preset == "wirenet":
@@ -104,7 +107,7 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
         key = (view, camera)
         if key not in pipelines:
             pipelines.clear()  # one camera and view at a time: keep one pipeline's buffers
-            pipelines[key] = build_pipeline(preset, view, camera, device=device)
+            pipelines[key] = build_pipeline(preset, view, camera, device=device, segments=segments)
         return detect_batch(pipelines[key], np.stack(images))
 
     return run_pipeline
@@ -297,7 +300,7 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
                view: str | None = None, batch_size: int = 8, workers: int | None = None, progress: bool = True,
                overlays: str | os.PathLike | None = None, overlay_which: str = "missed",
                log: Callable[[str], None] = print, detector: Engine | None = None,
-               params: str | os.PathLike | None = None, track: bool = True) -> RunSummary:
+               params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv") -> RunSummary:
     """Detect the wire in every image under ``paths`` and append one row per file to ``out``.
 
     Args:
@@ -320,6 +323,9 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             wire is not clear enough to be found anywhere is looked at again near where it was a
             few frames before (numbered files in one folder). A resumed run takes it up from the
             rows already written, so its rows equal an uninterrupted run's.
+        segments: the torch engine's lines stage for the paper's presets: ``"opencv"``
+            (``cv2.HoughLinesP`` bit for bit, the opencv engine's answer) or ``"tensor"`` (faster
+            on dense edge maps, not OpenCV's segments; see :class:`wirenet.pipeline.PaperSegments`).
 
     Rows are written in the order of the file list (folders depth first, names sorted), whatever
     the number of workers.
@@ -333,7 +339,8 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
         workers = default_workers()
     if int(workers) != workers or workers < 0:
         raise ValueError(f"workers must be a non-negative integer, got {workers!r}")
-    detector = detector or make_engine(preset, engine, device=device, params=params, track=track)
+    detector = detector or make_engine(preset, engine, device=device, params=params, track=track,
+                                       segments=segments)
     summary = RunSummary()
     overlay_jobs: list[tuple[str, CameraModel, str]] = []  # the batch's images that may get an overlay
 

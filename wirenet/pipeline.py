@@ -46,20 +46,25 @@ from wirenet.ops.fft_highpass import fft_highpass
 from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen
 from wirenet.ops.gaussian_blur import GaussianBlur
 from wirenet.ops.hough import hough_accumulator, hough_grid
+from wirenet.ops.hough_probabilistic import hough_lines_probabilistic
 from wirenet.ops.segments import hough_segments, vertical_band
 from wirenet.ops.undistort import Undistort, undistort
 
 __all__ = ["Pipeline", "PaperFrontEnd", "WidthScaledHighPass", "PaperSegments", "PaperAverage", "VoteAccumulator",
-           "PaperVoteHead", "build_pipeline", "detect_batch", "PRESETS", "HEADS", "DEFAULT_BAND_DEG"]
+           "PaperVoteHead", "build_pipeline", "detect_batch", "PRESETS", "HEADS", "SEGMENTS", "DEFAULT_BAND_DEG"]
 
 PRESETS: tuple[str, ...] = paper.METHODS
 HEADS: tuple[str, ...] = ("average", "subpixel", "soft")
-#: The presets' lines stage votes on the grid angles within this many degrees of vertical. The
-#: paper keeps segments within ``vertical_tolerance_deg`` (5) of vertical; the wider band lets
-#: slanted texture compete for edge pixels as it does in OpenCV's full-range accumulator.
-#: Measured on 256 twin detections at 2000 x 1500 (mean agreement with six OpenCV visiting
-#: orders; OpenCV with itself: 0.684): band 5 degrees 0.628, 20 degrees 0.646, full range 0.665,
-#: at 0.08 s, 0.2 s and 0.85 s per 4000 x 3000 edge map on one CPU thread.
+#: The lines stage's algorithms: ``"opencv"`` is ``cv2.HoughLinesP`` bit for bit
+#: (:func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`), ``"tensor"`` the faster
+#: deterministic :func:`wirenet.ops.segments.hough_segments` on a band of angles.
+SEGMENTS: tuple[str, ...] = ("opencv", "tensor")
+#: With ``segments="tensor"``, the lines stage votes on the grid angles within this many degrees
+#: of vertical. The paper keeps segments within ``vertical_tolerance_deg`` (5) of vertical; the
+#: wider band lets slanted texture compete for edge pixels as it does in OpenCV's full-range
+#: accumulator. Measured on 256 twin detections at 2000 x 1500 (mean agreement with six OpenCV
+#: visiting orders; OpenCV with itself: 0.684): band 5 degrees 0.628, 20 degrees 0.646, full
+#: range 0.665, at 0.08 s, 0.2 s and 0.85 s per 4000 x 3000 edge map on one CPU thread.
 DEFAULT_BAND_DEG = 20.0
 #: Canny marks both sides of a thin bright or dark line, two or three pixels apart after the
 #: presets' blur whatever the image size: the vote heads take at least this half-width.
@@ -199,8 +204,8 @@ class PaperFrontEnd(nn.Module):
 
 
 class PaperSegments(nn.Module):
-    """Lines stage: :func:`wirenet.ops.segments.hough_segments` with the paper's ``HoughLinesP``
-    parameters, scaled to each frame's width (:meth:`ReferenceParams.for_width`).
+    """Lines stage: ``cv2.HoughLinesP``'s segments with the paper's parameters, scaled to each
+    frame's width (:meth:`ReferenceParams.for_width`).
 
     ``forward(edges, frame)`` takes the (cropped) edge map and returns per image ``(N, 4)`` int32
     segments in its coordinates.
@@ -208,30 +213,46 @@ class PaperSegments(nn.Module):
     Args:
         params: the unscaled parameters (``hough_rho``, ``hough_theta``, ``hough_threshold``,
             ``min_line_length``, ``max_line_gap``).
-        band_deg: vote only on the grid angles within this many degrees of vertical (see
-            :data:`DEFAULT_BAND_DEG`); ``None`` for OpenCV's full range ``[0, pi)``.
+        segments: ``"opencv"``, the segments of ``cv2.HoughLinesP`` bit for bit
+            (:func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`: the reference
+            engine's answer, sequential over chunks of points), or ``"tensor"``,
+            :func:`wirenet.ops.segments.hough_segments` (every pixel to its strongest line, all
+            at once: faster on dense edge maps, not OpenCV's segments where lines share pixels).
+        band_deg: ``"tensor"`` only: vote on the grid angles within this many degrees of
+            vertical (see :data:`DEFAULT_BAND_DEG`); ``None`` for OpenCV's full range ``[0, pi)``.
 
     Example:
         >>> stage = PaperSegments(reference.paper_params("gch", "RtoR"))
         >>> edges = torch.zeros(1, 1, 300, 400); edges[0, 0, :, 50] = 255
         >>> stage(edges, Frame(300, 400))[0].tolist()
+        [[50, 299, 50, 0]]
+        >>> PaperSegments(reference.paper_params("gch", "RtoR"), segments="tensor")(edges, Frame(300, 400))[0].tolist()
         [[50, 0, 50, 299]]
     """
 
-    def __init__(self, params: reference.ReferenceParams, *, band_deg: float | None = DEFAULT_BAND_DEG) -> None:
+    def __init__(self, params: reference.ReferenceParams, *, segments: str = "opencv",
+                 band_deg: float | None = DEFAULT_BAND_DEG) -> None:
         super().__init__()
+        if segments not in SEGMENTS:
+            raise ValueError(f"segments must be one of {', '.join(SEGMENTS)}, got {segments!r}")
         self.params = params
-        self.band_deg = band_deg
-        thetas = None if band_deg is None else vertical_band(band_deg, theta=params.hough_theta)
+        self.segments = segments
+        self.band_deg = band_deg if segments == "tensor" else None
+        thetas = None if self.band_deg is None else vertical_band(self.band_deg, theta=params.hough_theta)
         self.register_buffer("thetas", thetas)
 
     def forward(self, edges: torch.Tensor, frame: Frame) -> list[torch.Tensor]:
         p = self.params.for_width(frame.width)
-        return hough_segments(edges, rho=p.hough_rho, theta=p.hough_theta, threshold=p.hough_threshold,
-                              min_line_length=p.min_line_length, max_line_gap=p.max_line_gap, thetas=self.thetas)
+        options = dict(rho=p.hough_rho, theta=p.hough_theta, threshold=p.hough_threshold,
+                       min_line_length=p.min_line_length, max_line_gap=p.max_line_gap)
+        if self.segments == "opencv":
+            return hough_lines_probabilistic(edges, **options)
+        return hough_segments(edges, thetas=self.thetas, **options)
 
     def extra_repr(self) -> str:
-        return f"band_deg={self.band_deg}"
+        if self.segments == "opencv":
+            return "segments='opencv'"
+        return f"segments='tensor', band_deg={self.band_deg}"
 
 
 class PaperAverage(nn.Module):
@@ -350,7 +371,7 @@ class Pipeline(nn.Module):
 
 
 def build_pipeline(preset: str, view: str, camera: CameraModel, *, device: torch.device | str = "cpu",
-                   head: str = "average", band_deg: float | None = DEFAULT_BAND_DEG,
+                   head: str = "average", segments: str = "opencv", band_deg: float | None = DEFAULT_BAND_DEG,
                    learn_blur_sigma: bool = False, **overrides: Any) -> Pipeline:
     """The paper's method ``preset`` for ``view`` as a torch :class:`Pipeline`.
 
@@ -362,7 +383,10 @@ def build_pipeline(preset: str, view: str, camera: CameraModel, *, device: torch
         head: ``"average"`` (the paper's Hough averaging of segments: the reference engine's
             answer), ``"subpixel"`` (:func:`wirenet.heads.peak_subpixel` on a 5-degree band
             accumulator) or ``"soft"`` (the differentiable :func:`wirenet.heads.soft_argmax`).
-        band_deg: the segments' angle band (``"average"`` only), ``None`` for the full range.
+        segments: the ``"average"`` head's segments: ``"opencv"`` (``cv2.HoughLinesP`` bit for
+            bit, so the pipeline gives the reference engine's answer) or ``"tensor"`` (faster on
+            dense edge maps; see :class:`PaperSegments`).
+        band_deg: ``segments="tensor"`` only: its angle band, ``None`` for the full range.
         learn_blur_sigma: see :class:`PaperFrontEnd` (changes the blur's forward pass).
         **overrides: fields of :class:`wirenet.reference.ReferenceParams` (e.g. ``fft_to_uint8``).
 
@@ -387,12 +411,14 @@ def build_pipeline(preset: str, view: str, camera: CameraModel, *, device: torch
                          f"front-ends, lines stages and heads with Pipeline(...)), got {preset!r}")
     if head not in HEADS:
         raise ValueError(f"head must be one of {', '.join(HEADS)}, got {head!r}")
+    if segments not in SEGMENTS:
+        raise ValueError(f"segments must be one of {', '.join(SEGMENTS)}, got {segments!r}")
     if not isinstance(camera, CameraModel):
         raise TypeError(f"camera must be a CameraModel, got {type(camera).__name__}")
     params = reference.paper_params(preset, view, **overrides)
     front_end = PaperFrontEnd(camera, params, learn_blur_sigma=learn_blur_sigma)
     if head == "average":
-        lines, head_module = PaperSegments(params, band_deg=band_deg), PaperAverage(params)
+        lines, head_module = PaperSegments(params, segments=segments, band_deg=band_deg), PaperAverage(params)
     else:
         lines = VoteAccumulator(band_deg=params.vertical_tolerance_deg, rho=params.hough_rho, theta=params.hough_theta)
         head_module = PaperVoteHead(params, soft=head == "soft")

@@ -5,8 +5,8 @@ for every image of a batch. OpenCV's algorithm looks random but is a pure functi
 map: each call seeds a fresh multiply-with-carry generator with ``2**64 - 1`` and draws the edge
 points from it, so the visiting order depends only on the number of edge points. This module
 computes that order, then runs OpenCV's state machine over it (votes, walks, cleared pixels,
-removed votes) with tensor operations on chunks of points, checking that each chunk's points
-could not have seen each other's walks and replaying from the first one that could.
+removed votes) with tensor operations on chunks of points, checking that no walk of a chunk could
+have changed what a later point of it did and going on from the first point it could have.
 
 For a faster deterministic algorithm with the same parameters (not bit-exact) see
 :func:`wirenet.ops.segments.hough_segments`.
@@ -148,6 +148,30 @@ def _walks(mask: torch.Tensor, height: int, width: int, x: torch.Tensor, y: torc
     return _Walks(ends, walk, pixel[cleared], ~stopped.all(dim=1))
 
 
+def _interference_bound(walks: _Walks, events: torch.Tensor, pixel: torch.Tensor, valid: torch.Tensor) -> int:
+    """The first chunk position a walk of the chunk would have changed: the point of a walk that
+    clears a pixel an earlier walk cleared, or a voting point that an earlier point's walk clears
+    (``len(pixel)`` when there is none)."""
+    bound = pixel.numel()
+    if walks.pixel.numel() == 0:
+        return bound
+    # sorted by pixel, then walk: a pixel's first entry holds the first walk that clears it
+    n_walks = events.numel()
+    key = torch.sort(walks.pixel * n_walks + walks.walk).values
+    by_pixel, walk_of = key // n_walks, key % n_walks
+    repeat = torch.nonzero(by_pixel[1:] == by_pixel[:-1], as_tuple=True)[0]
+    if repeat.numel() > 0:
+        bound = min(bound, int(events[walk_of[repeat + 1].min()]))
+    voters = torch.nonzero(valid, as_tuple=True)[0]
+    where = torch.searchsorted(by_pixel, pixel[voters]).clamp(max=by_pixel.numel() - 1)
+    hit = torch.nonzero(by_pixel[where] == pixel[voters], as_tuple=True)[0]
+    cleared_by = walk_of[where[hit]]
+    noticed = voters[hit][events[cleared_by] < voters[hit]]
+    if noticed.numel() > 0:
+        bound = min(bound, int(noticed.min()))
+    return bound
+
+
 def _live_pairs(order: torch.Tensor, cells, num_angle: int, num_cells: int, threshold: int):
     """The (point, angle) votes that can matter, by visiting order and then angle.
 
@@ -210,14 +234,16 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     pair_start_t = torch.tensor(pair_start, device=device)
     live_sorted, live_by_pixel = torch.sort(live_pixel)
 
-    def live_cells_of(flat_pixels: torch.Tensor) -> torch.Tensor:
-        # the votes that can matter of these pixels (an accepted line takes them out)
+    def live_cells_of(flat_pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        # the votes that can matter of these pixels (an accepted line takes them out), and the
+        # index of the pixel each comes from
         where = torch.searchsorted(live_sorted, flat_pixels).clamp(max=num_live - 1)
-        rank = live_by_pixel[where[live_sorted[where] == flat_pixels]]
+        is_live = torch.nonzero(live_sorted[where] == flat_pixels, as_tuple=True)[0]
+        rank = live_by_pixel[where[is_live]]
         first, length = pair_start_t[rank], pair_start_t[rank + 1] - pair_start_t[rank]
         offsets = torch.cumsum(length, 0) - length
         within = torch.arange(int(length.sum()), device=device) - torch.repeat_interleave(offsets, length)
-        return pair_cell[torch.repeat_interleave(first, length) + within]
+        return pair_cell[torch.repeat_interleave(first, length) + within], torch.repeat_interleave(is_live, length)
 
     acc = torch.zeros(num_angle * num_rho, dtype=torch.int32, device=device)
     lines: list[torch.Tensor] = []
@@ -269,65 +295,60 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         first.scatter_reduce_(0, local[is_best], is_best, "amin")
         walk_angle = angle[first[events]]
         start = pixel[events]
+        # The chunk's speculation holds for its points before the first one that a walk of the
+        # chunk would have changed: a walk that shares a cleared pixel with an earlier walk (it
+        # would have stopped elsewhere), a point cleared by the walk of an earlier point (it would
+        # not have voted), a point that walks on a cell whose votes an earlier accepted line took.
         # A walk that goes on for min_line_length + max_line_gap + 2 steps is accepted (it has an
-        # end that far), and no walk after the first accepted one matters: walk that far first,
-        # then the first accepted walk in full if it went on.
+        # end that far): walk that far first, then in full the walks that went on, up to the bound.
         walks = _walks(mask, height, width, start % width, start // width, -grid.tab_sin[walk_angle],
                        grid.tab_cos[walk_angle], max_line_gap, min(short_steps, full_steps))
+        bound = _interference_bound(walks, events, pixel, valid)
+        longer = torch.nonzero(walks.unfinished & (events < bound), as_tuple=True)[0]
+        if longer.numel() > 0:
+            full = _walks(mask, height, width, start[longer] % width, start[longer] // width,
+                          -grid.tab_sin[walk_angle[longer]], grid.tab_cos[walk_angle[longer]], max_line_gap,
+                          full_steps)
+            ends = walks.ends.clone()
+            ends[longer] = full.ends
+            short = ~walks.unfinished[walks.walk]
+            walks = _Walks(ends, torch.cat([walks.walk[short], longer[full.walk]]),
+                           torch.cat([walks.pixel[short], full.pixel]), None)
+            bound = min(bound, _interference_bound(walks, events, pixel, valid))
         extent = (walks.ends[:, 1] - walks.ends[:, 0]).abs().amax(dim=1)
-        accepted = torch.nonzero((extent >= min_line_length) | walks.unfinished, as_tuple=True)[0]
+        accepted = torch.nonzero((extent >= min_line_length) & (events < bound), as_tuple=True)[0]
+        removed = None
         if accepted.numel() > 0:
-            line = int(accepted[0])
-            events = events[:line + 1]
-            kept_pairs = walks.walk <= line
-            walk, walk_pixel, ends = walks.walk[kept_pairs], walks.pixel[kept_pairs], walks.ends[:line + 1]
-            if walks.unfinished[line]:
-                full = _walks(mask, height, width, start[line:line + 1] % width, start[line:line + 1] // width,
-                              -grid.tab_sin[walk_angle[line:line + 1]], grid.tab_cos[walk_angle[line:line + 1]],
-                              max_line_gap, full_steps)
-                last = walk != line
-                walk = torch.cat([walk[last], full.walk + line])
-                walk_pixel = torch.cat([walk_pixel[last], full.pixel])
-                ends = torch.cat([ends[:line], full.ends])
-            walks = _Walks(ends, walk, walk_pixel, None)
-            accepted = accepted[:1]
-        # The chunk's speculation holds for its points before the first one that a walk of the
-        # chunk would have changed: the point after an accepted line (the line removes votes), the
-        # point of a walk that shares a cleared pixel with an earlier walk (it would have stopped
-        # elsewhere), a point cleared by the walk of an earlier point (it would not have voted).
-        bound = n_points
-        if accepted.numel() > 0:
-            bound = int(events[accepted[0]]) + 1
-        if walks.pixel.numel() > 0:
-            # sorted by pixel, then walk: a pixel's first entry holds the first walk that clears it
+            # the votes the accepted lines take out, and the first event after a line that has a
+            # vote within reach of the threshold in one of those cells
+            on_line = torch.isin(walks.walk, accepted)
+            removed, source = live_cells_of(walks.pixel[on_line])
+            line_of = walks.walk[on_line][source]
             n_walks = events.numel()
-            key = torch.sort(walks.pixel * n_walks + walks.walk).values
-            by_pixel, walk_of = key // n_walks, key % n_walks
-            repeat = torch.nonzero(by_pixel[1:] == by_pixel[:-1], as_tuple=True)[0]
-            if repeat.numel() > 0:
-                bound = min(bound, int(events[walk_of[repeat + 1].min()]))
-            voters = torch.nonzero(valid, as_tuple=True)[0]
-            where = torch.searchsorted(by_pixel, pixel[voters]).clamp(max=by_pixel.numel() - 1)
-            hit = torch.nonzero(by_pixel[where] == pixel[voters], as_tuple=True)[0]
-            cleared_by = walk_of[where[hit]]
-            noticed = voters[hit][events[cleared_by] < voters[hit]]
-            if noticed.numel() > 0:
-                bound = min(bound, int(noticed.min()))
+            key = torch.sort(removed * n_walks + line_of).values
+            by_cell, first_line = key // n_walks, key % n_walks
+            hot_of_event = hot[torch.isin(local[hot], events)]
+            where = torch.searchsorted(by_cell, flat[hot_of_event]).clamp(max=by_cell.numel() - 1)
+            hit = torch.nonzero(by_cell[where] == flat[hot_of_event], as_tuple=True)[0]
+            point = local[hot_of_event[hit]]
+            changed = point[events[first_line[where[hit]]] < point]
+            if changed.numel() > 0:
+                bound = min(bound, int(changed.min()))
+                keep_lines = events[line_of] < bound
+                removed = removed[keep_lines]
+                accepted = accepted[events[accepted] < bound]
         if bound < n_points:
             undone = flat[local >= bound]
             acc.index_add_(0, undone, torch.full_like(undone, -1, dtype=torch.int32))
-            kept = int(torch.searchsorted(events, events.new_tensor([bound]))[0])  # walks of points before it
-            mask[walks.pixel[walks.walk < kept]] = False
+            mask[walks.pixel[events[walks.walk] < bound]] = False
             chunk = min(max(2 * bound, chunk // 2, _MIN_CHUNK), _MAX_CHUNK)
         else:
-            kept = events.numel()
             mask[walks.pixel] = False
             chunk = min(2 * chunk, _MAX_CHUNK)
         position += bound
-        if accepted.numel() > 0 and int(accepted[0]) < kept:
-            line = int(accepted[0])
-            removed_cells = live_cells_of(walks.pixel[walks.walk == line])
-            acc.index_add_(0, removed_cells, torch.full_like(removed_cells, -1, dtype=torch.int32))
+        if removed is not None and removed.numel() > 0:
+            acc.index_add_(0, removed, torch.full_like(removed, -1, dtype=torch.int32))
+        for line in accepted.tolist():
             end = walks.ends[line]
             lines.append(torch.stack([end[0, 0], end[0, 1], end[1, 0], end[1, 1]]))
     if not lines:
@@ -366,20 +387,27 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         and if the ends are ``min_line_length`` apart along x or y, emit the segment and take the
         cleared pixels' votes out of the accumulator (also those of pixels not yet visited).
 
-        Here a chunk of points is processed at once: all its valid points vote, each seeing the
-        votes of the chunk's points before it (a sort by cell); the points reaching
-        ``threshold`` walk in parallel over the mask as it was at the chunk's start. That is
-        OpenCV's result as long as no walk could have changed what a later point of the chunk
-        did: it must not be accepted (it removes votes), share a cleared pixel with another walk,
-        or clear a later point of the chunk. The chunk is committed up to the first walk that
-        breaks this and processing goes on from the point after it. The chunk grows while
-        chunks hold and shrinks when they do not, so the work is a few tensor passes per accepted
-        line, plus the rejected walks that touch each other.
+        Only votes that can matter are counted: a cell that all the edge points together bring
+        to fewer than ``threshold`` votes never starts a walk, so its votes are skipped (found
+        with one vote of every edge point first). Then chunks of points are processed at once:
+        all the valid points of a chunk vote, each seeing the votes of the chunk's points before
+        it (a sort by cell); the points reaching ``threshold`` walk in parallel over the mask as
+        it was at the chunk's start (first as far as an accepted walk must go, then in full where
+        a walk went on). That is OpenCV's result for the chunk's points before the first one that
+        an earlier walk of the chunk would have changed: a walk clearing a pixel that an earlier
+        walk cleared, a voting point cleared by an earlier walk, or a walking point with a vote
+        in a cell whose votes an earlier accepted line took out. The chunk is committed up to
+        there, and processing goes on from that point. Chunks grow while they hold and shrink
+        when they do not.
 
-        Cost: the visiting order is a Python loop (about 0.6 s per million edge points); the rest
-        is ``O(P Θ)`` for ``P`` visited points and the walks. Dense edge maps where most points
-        walk (a high-pass filtered photograph at a low ``threshold``) take several passes per
-        hundred points.
+        Cost, measured on the twin's 4000 x 3000 edge maps with the paper's parameters (2 CPU
+        threads; ``cv2.HoughLinesP`` in brackets): 4.8 k edge points and 3 segments 45-53 ms
+        (10 ms), 13.8 k points and 66 segments 170-200 ms (17 ms), 56 k points and 67 segments
+        310-370 ms (41-64 ms); an FFT high-pass map of a cluttered view, 427 k points of which most
+        start a walk, 8.5-11.6 s (0.18-0.28 s). It is sequential where OpenCV is: about one
+        chunk per accepted segment, and more where rejected walks touch each other. The visiting
+        order alone is a Python loop of about 0.6 s per million edge points. For speed with the
+        same parameters, see :func:`wirenet.ops.segments.hough_segments`.
 
     Example:
         >>> edges = torch.zeros(1, 1, 40, 40)
@@ -422,3 +450,4 @@ class HoughLinesProbabilistic(nn.Module):
 
     def extra_repr(self) -> str:
         return ", ".join(f"{k}={v:g}" if isinstance(v, float) else f"{k}={v}" for k, v in self.options.items())
+
