@@ -1,4 +1,5 @@
-"""wirenet.cv against cv2 on a batch of real photographs: the differing pixels, op by op.
+"""wirenet.cv against cv2 on a batch of real photographs: the differing pixels, op by op, and
+cv2.HoughLinesP's segments on their edges, row by row.
 
     python examples/parity_with_opencv.py
 """
@@ -34,6 +35,14 @@ def main():
         got = ours(batch).numpy()
         expected = np.stack([theirs(im) for im in images])
         print(f"{name:18s} {int((got != expected).sum()):6d} differing pixels of {expected.size}")
+    edges = np.stack([cv2.Canny(im, 50, 150) for im in images])
+    ours = cv.HoughLinesP(torch.from_numpy(edges), 1, np.pi / 180, 30, minLineLength=20, maxLineGap=3)
+    rows = differing = 0
+    for got, im in zip(ours, edges):
+        expected = cv2.HoughLinesP(im, 1, np.pi / 180, 30, minLineLength=20, maxLineGap=3).reshape(-1, 4)
+        rows += len(expected)
+        differing += len(expected) != len(got) or bool((got.numpy() != expected).any())
+    print(f"{'HoughLinesP':18s} {differing:6d} differing images of {len(edges)} ({rows} segments, in cv2's order)")
 
 
 if __name__ == "__main__":

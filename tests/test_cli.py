@@ -62,6 +62,24 @@ def test_detect_evaluate_and_resume(twin, tmp_path, capsys):
     assert len(_rows(cells)) == 16
 
 
+def test_detect_torch_engine_gives_the_opencv_engines_rows(twin, tmp_path):
+    """The paper's preset in torch, default segments (cv2.HoughLinesP bit for bit): the same found,
+    x and score as the reference engine on every file; --segments tensor runs too."""
+    fields = ("path", "found", "x", "score", "error", "view", "camera", "width", "height")
+    rows = {}
+    for engine, extra in (("opencv", []), ("torch", []), ("tensor", ["--segments", "tensor"])):
+        out = tmp_path / f"{engine}.csv"
+        argv = ["detect", str(twin), "--out", str(out), "--preset", "gech", "--no-progress",
+                "--engine", "opencv" if engine == "opencv" else "torch", *extra]
+        assert main(argv) == 0
+        rows[engine] = [{k: r[k] for k in fields} for r in _rows(out)]
+    assert len(rows["opencv"]) == 16 and rows["torch"] == rows["opencv"]
+    assert [r["path"] for r in rows["tensor"]] == [r["path"] for r in rows["opencv"]]
+    assert all(r["error"] == "" for r in rows["tensor"])
+    with pytest.raises(SystemExit):
+        main(["detect", str(twin), "--out", str(tmp_path / "o.csv"), "--preset", "gch", "--segments", "exact"])
+
+
 def test_detect_default_preset_is_wirenet_on_torch(twin, tmp_path):
     out = tmp_path / "results.csv"
     assert main(["detect", str(twin), "--out", str(out), "--no-progress", "--batch-size", "3"]) == 0
