@@ -36,18 +36,15 @@ sys.path.insert(0, str(ROOT))
 
 from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
 
-VIEW = "RtoR"
-
-
-def render(width: int, height: int, count: int, folder: Path) -> Path:
+def render(view: str, width: int, height: int, count: int, folder: Path) -> Path:
     from wirenet import synth
 
     scale = width / paper.PAPER_IMAGE_SIZE[0]
-    frames = [synth.render_frame(VIEW, 1 + k % 4, 40 + 97 * k, scale=scale)[0] for k in range(count)]
+    frames = [synth.render_frame(view, 1 + k % 4, 40 + 97 * k, scale=scale)[0] for k in range(count)]
     if frames[0].shape != (height, width):
         raise SystemExit(f"--sizes {width}x{height}: the twin renders {frames[0].shape[1]}x{frames[0].shape[0]} "
                          f"at that width; use a 4:3 size")
-    path = folder / f"frames_{width}x{height}.npy"
+    path = folder / f"frames_{view}_{width}x{height}.npy"
     np.save(path, np.stack(frames))
     return path
 
@@ -64,10 +61,10 @@ def worker(args: argparse.Namespace) -> None:
         torch.set_num_threads(args.threads)
         cv2.setNumThreads(args.threads)
     frames = np.load(args.frames)
-    camera = synth.view_camera(VIEW)
+    camera = synth.view_camera(args.view)
     device = torch.device(args.device)
     if args.impl == "opencv":
-        params = reference.paper_params(args.preset, VIEW)
+        params = reference.paper_params(args.preset, args.view)
 
         def run() -> None:
             for frame in frames:
@@ -78,9 +75,9 @@ def worker(args: argparse.Namespace) -> None:
         if args.preset == "cnn":  # the learned front-end (weights untrained: its speed does not depend on them)
             from wirenet.learn import build_learnable
 
-            pipeline = build_learnable("gch", VIEW, camera, frontend="cnn", device=device).eval()
+            pipeline = build_learnable("gch", args.view, camera, frontend="cnn", device=device).eval()
         else:
-            pipeline = build_pipeline(args.preset, VIEW, camera, device=device, segments=args.segments)
+            pipeline = build_pipeline(args.preset, args.view, camera, device=device, segments=args.segments)
         batches = [torch.from_numpy(frames[i:i + args.batch]).to(device) for i in range(0, len(frames), args.batch)]
         sync = (lambda: torch.cuda.synchronize()) if device.type == "cuda" else (lambda: None)  # noqa: E731
 
@@ -112,6 +109,8 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=list(paper.METHODS), choices=list(paper.METHODS) + ["cnn"],
                         help="the paper's methods, and cnn: wirenet.frontends' CNN front-end with the soft "
                              "vote head of wirenet.learn (no OpenCV run; its ratio is against the last opencv run)")
+    parser.add_argument("--view", choices=list(paper.VIEWS), default="RtoR",
+                        help="the twin's view to render (RtoR: the cleanest; LtoR: ropes and clutter)")
     parser.add_argument("--images", type=int, default=2, help="frames per run (the same for every impl)")
     parser.add_argument("--batches", nargs="+", type=int, default=[2], help="torch batch sizes")
     parser.add_argument("--device", default="cpu")
@@ -144,7 +143,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as folder:
         for size in args.sizes:
             width, height = map(int, size.lower().split("x"))
-            frames = render(width, height, args.images, Path(folder))
+            frames = render(args.view, width, height, args.images, Path(folder))
             for preset in args.presets:
                 torch_impl = f"torch-{args.device.split(':')[0]}"
                 segment_modes = args.segments if preset != "cnn" else ["-"]
@@ -154,7 +153,7 @@ def main() -> None:
                 for impl, mode, batch in runs:
                     command = [sys.executable, __file__, "--worker", "--impl", impl, "--preset", preset,
                                "--batch", str(batch), "--frames", str(frames), "--device", args.device,
-                               "--repeats", str(args.repeats), "--segment", mode]
+                               "--repeats", str(args.repeats), "--segment", mode, "--view", args.view]
                     if args.threads:
                         command += ["--threads", str(args.threads)]
                     done = subprocess.run(command, capture_output=True, text=True)
@@ -175,7 +174,7 @@ def main() -> None:
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(torch=torch.__version__, cv2=cv2.__version__, threads=args.threads or torch.get_num_threads(),
-                images=args.images, repeats=args.repeats, view=VIEW, machine=platform.machine(),
+                images=args.images, repeats=args.repeats, view=args.view, machine=platform.machine(),
                 processor=platform.processor(), device=args.device,
                 cuda=torch.cuda.get_device_name(0) if args.device.startswith("cuda") else None)
     args.out.write_text(json.dumps({"meta": meta, "records": records}, indent=1) + "\n")
