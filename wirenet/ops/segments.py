@@ -8,7 +8,8 @@ its (partial) accumulator, and clears the pixels it walked. This module gives th
 answer with tensor operations over all pixels and candidate lines of a batch at once: every edge
 pixel is given to the strongest candidate line through it, each line's segments are the runs of its
 own pixels, cut where more than ``max_line_gap`` consecutive steps are empty and kept when at least
-``min_line_length`` long.
+``min_line_length`` long. For ``cv2.HoughLinesP``'s own segments, bit for bit (slower: sequential
+where OpenCV is), see :func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`.
 
 For the near-vertical lines of a plumb wire, :func:`vertical_band` gives the angles near 0 and
 ``pi`` to pass as ``thetas``: the fast path.
