@@ -16,7 +16,7 @@ from wirenet.camera import CameraModel
 from wirenet.data import DataError
 from wirenet.detect import PlumbEngine, run_detect
 from wirenet.detection import Detection
-from wirenet.plumb import detect_plumb
+from wirenet.plumb import PlumbParams, detect_plumb
 from wirenet.synth import render_twin
 
 REPO = Path(__file__).resolve().parents[1]
@@ -300,16 +300,19 @@ FLAT_800 = CameraModel(fx=800.0, fy=800.0, cx=399.5, cy=299.5, name="flat", widt
 
 
 def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly(tmp_path):
-    # Frame 0 shows the wire clearly; frames 1-3 only faintly (z 5.4-7.7: below z_min = 8 anywhere,
+    # Frame 0 shows the wire clearly; frames 1-3 only faintly (votes z 5.4-7.7: below z_min = 8 anywhere,
     # above window_z_min = 5 near frame 0's wire); 4-5 have none; 20 is faint but 17 frames on.
+    # The prior is measured on the votes alone: the second look (the line sum) finds the faint
+    # frames by itself, as the end of this test shows.
     frames = {0: (14.0, 100), 1: (7.0, 0), 2: (7.0, 3), 3: (7.0, 7), 4: (0.0, 20), 5: (0.0, 21), 20: (7.0, 8)}
     folder = tmp_path / "sequence"
     folder.mkdir()
     for number, (amplitude, seed) in frames.items():
         cv2.imwrite(str(folder / f"{number:05d}.png"), _faint_frame(amplitude, seed))
     quiet = dict(camera=FLAT_800, workers=0, batch_size=2, progress=False, log=lambda m: None)
-    run_detect([folder], out=tmp_path / "track.csv", **quiet)
-    run_detect([folder], out=tmp_path / "alone.csv", track=False, **quiet)
+    votes_only = PlumbParams(line_z_min=None)
+    run_detect([folder], out=tmp_path / "track.csv", detector=PlumbEngine(params=votes_only), **quiet)
+    run_detect([folder], out=tmp_path / "alone.csv", detector=PlumbEngine(track=False, params=votes_only), **quiet)
     tracked, alone = _rows(tmp_path / "track.csv"), _rows(tmp_path / "alone.csv")
     assert [r["found"] for r in tracked] == ["true"] * 4 + ["false"] * 3
     assert [r["found"] for r in alone] == ["true"] + ["false"] * 6
@@ -319,5 +322,8 @@ def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly
     with open(tmp_path / "track.csv", encoding="utf-8") as handle:
         head = handle.readlines()[:3]
     (tmp_path / "resumed.csv").write_text("".join(head), encoding="utf-8")
-    run_detect([folder], out=tmp_path / "resumed.csv", **quiet)
+    run_detect([folder], out=tmp_path / "resumed.csv", detector=PlumbEngine(params=votes_only), **quiet)
     assert _rows(tmp_path / "resumed.csv") == tracked
+    # The default detector's second look finds every faint frame, frame 20 included, without the prior.
+    run_detect([folder], out=tmp_path / "default.csv", track=False, **quiet)
+    assert [r["found"] for r in _rows(tmp_path / "default.csv")] == ["true"] * 4 + ["false"] * 2 + ["true"]

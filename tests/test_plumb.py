@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from wirenet import paper
-from wirenet.plumb import PlumbLineDetector, detect_plumb, plumb_line, plumb_line_from_blocks, row_blocks
+from wirenet.plumb import PlumbLineDetector, PlumbParams, detect_plumb, plumb_line, plumb_line_from_blocks, row_blocks
 from wirenet.synth import render_frame, view_camera
 
 SCALE = 0.5
@@ -114,19 +114,64 @@ def _faint_line(amplitude: float, seed: int, x: float = 400.3, width: int = 800,
     return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
 
 
+VOTES_ONLY = PlumbParams(line_z_min=None)
+
+
 def test_a_window_lowers_the_bar_only_where_it_looks():
-    image = _faint_line(7.0, seed=0)  # z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
+    image = _faint_line(7.0, seed=0)  # votes z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
     blocks = row_blocks(image)
-    alone = plumb_line_from_blocks(blocks, height=600)
+    alone = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(alone["found"][0]) and 5 < float(alone["z"][0]) < 8
-    near = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[397.0, 404.0]]))
+    near = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[397.0, 404.0]]), params=VOTES_ONLY)
     assert bool(near["found"][0]) and abs(float(near["x"][0]) - 400.3) < 0.5
-    elsewhere = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[600.0, 607.0]]))
+    assert torch.isnan(near["line_z"]).all()  # a windowed look has no second look
+    elsewhere = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[600.0, 607.0]]), params=VOTES_ONLY)
     assert not bool(elsewhere["found"][0])
-    no_window = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[float("nan")] * 2]))
+    no_window = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[float("nan")] * 2]),
+                                       params=VOTES_ONLY)
     assert not bool(no_window["found"][0]) and float(no_window["z"][0]) == float(alone["z"][0])
     flat = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=1)), height=600,
                                   window=torch.tensor([[397.0, 404.0]]))
     assert not bool(flat["found"][0])
     with pytest.raises(ValueError, match="window must have shape"):
         plumb_line_from_blocks(blocks, height=600, window=torch.zeros(2))
+
+
+def _partial_line(amplitude: float, seed: int, rows: int, x: float = 400.3) -> torch.Tensor:
+    """_faint_line's noise with the line over the top ``rows`` rows only (a crack, a cable's end)."""
+    rng = np.random.default_rng(seed)
+    line = np.exp(-0.5 * ((np.arange(800) - x) / 0.6) ** 2)
+    image = 100 + rng.normal(0, 3, (600, 800))
+    image[:rows] += amplitude * line / line.sum()
+    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_the_line_sum_look_finds_a_faint_wire_the_votes_miss(seed):
+    """3 grey levels x pixels in noise of 3: no ridge point stands out (votes z about 3), but summed
+    over the whole height the ridge stands 14-17 robust deviations above the rest."""
+    blocks = row_blocks(_faint_line(3.0, seed=seed))
+    votes = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
+    assert not bool(votes["found"][0]) and float(votes["z"][0]) < 5
+    both = plumb_line_from_blocks(blocks, height=600)
+    assert bool(both["found"][0]) and float(both["line_z"][0]) >= PlumbParams().line_z_min
+    assert abs(float(both["x"][0]) - 400.3) < 0.3 and float(both["z"][0]) == float(both["line_z"][0])
+
+
+def test_the_line_sum_look_does_not_run_where_the_votes_found_the_wire():
+    blocks = row_blocks(_faint_line(60.0, seed=4))
+    both, votes = plumb_line_from_blocks(blocks, height=600), plumb_line_from_blocks(blocks, height=600,
+                                                                                      params=VOTES_ONLY)
+    assert bool(votes["found"][0]) and torch.isnan(both["line_z"]).all()
+    assert all(torch.equal(both[k], votes[k]) for k in ("x", "tilt", "z", "support", "found"))
+
+
+def test_the_line_sum_look_wants_the_whole_height():
+    """A line over the top 30 % of the frame sums well above line_z_min, but one quarter of the
+    height holds most of it: not a wire. Noise alone gives nothing either."""
+    for seed in range(3):
+        out = plumb_line_from_blocks(row_blocks(_partial_line(10.0, seed, rows=180)), height=600)
+        assert float(out["line_z"][0]) >= PlumbParams().line_z_min and not bool(out["found"][0])
+    for seed in range(10):
+        out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)
+        assert not bool(out["found"][0]) and float(out["line_z"][0]) < PlumbParams().line_z_min

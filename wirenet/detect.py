@@ -126,11 +126,11 @@ class PlumbEngine:
 
     takes_paths = True
 
-    def __init__(self, device: str = "cpu", *, track: bool = True) -> None:
+    def __init__(self, device: str = "cpu", *, track: bool = True, params=None) -> None:
         from wirenet.plumb import PlumbParams
         from wirenet.track import WireTracks
 
-        self.device, self.params = device, PlumbParams()
+        self.device, self.params = device, PlumbParams() if params is None else params
         self.tracks = WireTracks() if track else None
 
     def prepare(self, image: torch.Tensor) -> tuple[torch.Tensor, int]:

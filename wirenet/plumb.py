@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from functools import lru_cache
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -68,6 +69,16 @@ class PlumbParams:
         segment_saturation: see ``segments``.
         window_z_min: ``z_min`` for a line looked for in a given window of x (see
             :func:`plumb_line_from_blocks`), e.g. a few pixels around the wire of the frame before.
+        line_z_min: the second look, for a frame where the votes found no wire: the signed
+            thin-ridge response summed along every candidate line over the whole height
+            (:func:`line_sums`), in robust standard deviations of that profile; a line at least
+            this high is the wire. ``None``: no second look.
+        line_tolerance: the second look's ridge response forgives flank differences and steps up
+            to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
+            response forgives none, so that faint ridges in noise give no points at all).
+        line_quarter_share: and no quarter of the height may hold more than this share of the
+            line's sum, and at most one quarter may be negative: a wire answers along the height,
+            a crack, a cable end or a glare streak over part of it.
     """
 
     block_rows: int = 16
@@ -82,6 +93,9 @@ class PlumbParams:
     segments: int = 8
     segment_saturation: float = 0.05
     window_z_min: float = 5.0
+    line_z_min: float | None = 14.0
+    line_tolerance: float = 3.0
+    line_quarter_share: float = 0.65
 
 
 @lru_cache(maxsize=16)
@@ -121,7 +135,9 @@ def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
         A dict of ``(B,)`` tensors: ``x`` (at the middle row of the undistorted frame; NaN where
         nothing was found), ``tilt`` (dx/dy), ``z`` (the line's votes in standard deviations of
         the profile), ``support`` (fraction of blocks with a ridge point on the line) and
-        ``found`` (bool). ``x`` carries gradients to floating ``images``.
+        ``found`` (bool), and ``line_z``, the second look's z (NaN where it did not run: the votes
+        found the wire, a window was given, or ``params.line_z_min`` is ``None``); where the second
+        look found the wire, ``z`` is its z. ``x`` carries gradients to floating ``images``.
 
     Notes:
         Votes go to lines ``x = x0 + t (v - (H - 1) / 2)`` in the undistorted frame, on a grid of
@@ -294,8 +310,157 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     tilt = torch.stack(ts)
     support_t = torch.stack(support)
     found = (z >= z_min) & (support_t >= params.support_min) & torch.isfinite(x_mid)
+    again = ~found
+    if window is not None:
+        again &= ~bounded  # a windowed look has its own, lower threshold
+    line_z = torch.full_like(z, float("nan"))
+    if params.line_z_min is not None and bool(again.any()):
+        look = _line_sum_look(y[again], height, camera, params, block)
+        hit = look["found"]
+        index = torch.nonzero(again, as_tuple=True)[0]
+        x_mid, tilt, z = x_mid.clone(), tilt.clone(), z.clone()
+        x_mid[index] = torch.where(hit, look["x"], x_mid[index])
+        tilt[index] = torch.where(hit, look["tilt"], tilt[index])
+        z[index] = torch.where(hit, look["z"], z[index])
+        line_z[index] = look["z"].to(line_z.dtype)
+        found = found.clone()
+        found[index] = hit
     return {"x": torch.where(found, x_mid, torch.full_like(x_mid, float("nan"))), "tilt": tilt, "z": z,
-            "support": support_t, "found": found}
+            "support": support_t, "found": found, "line_z": line_z}
+
+
+@lru_cache(maxsize=16)
+def _rectifying_grid(camera: CameraModel | None, height: int, width: int,
+                     block: int) -> tuple[np.ndarray, np.ndarray]:
+    """Where each block row and column of the undistorted frame lies in the raw block image, as
+    ``grid_sample`` coordinates ``(1, Hb, W, 2)`` in [-1, 1]; and the rows' undistorted v."""
+    blocks = height // block
+    rows = (np.arange(blocks) + 0.5) * block - 0.5
+    uu, vv = np.meshgrid(np.arange(width, dtype=np.float64), rows)
+    if camera is not None:
+        uu, vv = camera.distort_pixels(uu, vv)
+    block_row = (vv + 0.5) / block - 0.5
+    grid = np.stack([uu / max(width - 1, 1) * 2 - 1, block_row / max(blocks - 1, 1) * 2 - 1], axis=-1)
+    return grid[None].astype(np.float32), rows.astype(np.float32)
+
+
+def _shift_rows(a: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """``a`` ``(..., R, W)`` with row ``r`` read at ``x + shift[r]`` (linear interpolation, 0 outside)."""
+    width = a.shape[-1]
+    low = torch.floor(shift)
+    frac = (shift - low)[:, None].to(a.dtype)
+    index = torch.arange(width, device=a.device)[None, :] + low.long()[:, None]
+    inside = (index >= 0) & (index <= width - 2)
+    index = index.clamp(0, width - 2).expand(a.shape[:-2] + index.shape)
+    return (torch.gather(a, -1, index) * (1 - frac) + torch.gather(a, -1, index + 1) * frac) * inside
+
+
+class _LineSums(NamedTuple):
+    sums: torch.Tensor  # (B, T, W): the response summed along each line x0 + t (v - y_mid)
+    tilts: torch.Tensor  # (T,)
+    phases: torch.Tensor  # (B, K, 2, nbands, W + 2 pad): band sums per band tilt, at 0 and 0.5 px
+    band_tilt: list  # per tilt, its band tilt k
+    offsets: list  # per tilt and band, the slice start in phases (pad included)
+    phase: list  # per tilt and band, 0 or 1
+
+
+def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, max_tilt: float,
+               band_rows: int = 8) -> _LineSums:
+    """Sums of ``response`` ``(B, R, W)`` along the lines ``x = x0 + t (v - y_mid)`` for every ``x0``
+    and tilts up to ``max_tilt`` (spaced so that a line moves by at most a pixel at the top and
+    bottom rows); ``rows_v`` ``(R,)`` holds the rows' ``v`` (the response is rectified: straight
+    lines of the frame are straight in it).
+
+    Two stages, a coarse-to-fine Radon transform: each band of ``band_rows`` rows is summed for a
+    few tilts (spaced so that a row moves by at most half a pixel within the band, with linear
+    interpolation along x), then a line adds up the bands, each shifted by the line's offset at its
+    centre rounded to half a pixel (the band sums hold both phases). That is ``O(B R W)`` work per
+    band tilt plus ``O(B T nbands W)`` additions, instead of ``O(B T R W)`` interpolations.
+    """
+    batch, rows, width = response.shape
+    device = response.device
+    nbands = math.ceil(rows / band_rows)
+    band = torch.arange(rows, device=device) // band_rows
+    count = torch.bincount(band, minlength=nbands).to(response.dtype)
+    centre = torch.zeros(nbands, device=device, dtype=response.dtype).index_add_(0, band, rows_v) / count
+    step = 0.5 / ((rows_v - centre[band]).abs().max().item() + 1e-6)
+    k_max = math.ceil(max_tilt / step)
+    band_sums = torch.stack([
+        torch.zeros(batch, nbands, width, device=device, dtype=response.dtype).index_add_(
+            1, band, _shift_rows(response, tau * (rows_v - centre[band])))
+        for tau in (torch.arange(-k_max, k_max + 1, device=device) * step).tolist()], dim=1)  # (B, K, nbands, W)
+    half_height = max((rows_v.max() - y_mid).item(), (y_mid - rows_v.min()).item(), 1.0)
+    n_tilts = max(1, math.ceil(max_tilt * half_height))
+    tilts = torch.linspace(-max_tilt, max_tilt, 2 * n_tilts + 1, device=device)
+    pad = math.ceil(max_tilt * (centre - y_mid).abs().max().item()) + 2
+    halves = torch.zeros_like(band_sums)
+    halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
+    phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (pad, pad))
+    band_tilt = torch.round(tilts / step + k_max).long().clamp(0, 2 * k_max).tolist()
+    half_pixels = torch.round(2 * tilts[:, None] * (centre[None, :] - y_mid)).long()  # (T, nbands)
+    offsets = (torch.div(half_pixels, 2, rounding_mode="floor") + pad).tolist()
+    phase = (half_pixels % 2).tolist()
+    sums = torch.zeros(batch, tilts.numel(), width, device=device, dtype=response.dtype)
+    for i in range(tilts.numel()):
+        total = sums[:, i]
+        for j in range(nbands):
+            total += phases[:, band_tilt[i], phase[i][j], j, offsets[i][j]:offsets[i][j] + width]
+    return _LineSums(sums, tilts, phases, band_tilt, offsets, phase)
+
+
+def _band_parts(lines: _LineSums, tilt_index: list, x0: list) -> torch.Tensor:
+    """``(B, nbands)``: each band's part of image ``b``'s line ``(tilt_index[b], x0[b])``."""
+    nbands = lines.phases.shape[3]
+    return torch.stack([torch.stack([
+        lines.phases[b, lines.band_tilt[i], lines.phase[i][j], j, lines.offsets[i][j] + x]
+        for j in range(nbands)]) for b, (i, x) in enumerate(zip(tilt_index, x0))])
+
+
+def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                   block: int) -> dict[str, torch.Tensor]:
+    """The second look: the signed thin-ridge response, rectified, summed along every line."""
+    batch, _, blocks, width = y.shape
+    device = y.device
+    steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
+    step_noise = 1.4826 * steps.median(dim=1).values
+    isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
+    response = thin_ridge(y, guard=params.guard, isolation=isolation,
+                          tolerance=params.line_tolerance * step_noise, signed=True)
+    laplace = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
+    noise = 1.4826 * laplace.abs().flatten(1).median(dim=1).values.clamp_min(1e-3)
+    grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
+    rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
+                                                grid.expand(batch, -1, -1, -1), mode="bilinear",
+                                                padding_mode="zeros", align_corners=True)[:, 0]
+    y_mid = (height - 1) / 2
+    lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt)
+    sums, tilts = lines.sums, lines.tilts
+    strength, best_tilt = sums.abs().max(dim=1)  # (B, W)
+    edge = max(params.guard, isolation) + 2
+    inner = strength[:, edge:width - edge].detach()
+    median = inner.median(dim=1).values
+    spread = 1.4826 * (inner - median[:, None]).abs().median(dim=1).values.clamp_min(1e-6)
+    z_all = (strength.detach() - median[:, None]) / spread[:, None]
+    z_all[:, :edge] = -math.inf
+    z_all[:, width - edge:] = -math.inf
+    z, x0 = z_all.max(dim=1)
+    tilt_index = best_tilt.gather(1, x0[:, None])[:, 0]
+    line = sums[torch.arange(batch, device=device), tilt_index]  # (B, W), signed
+    near = torch.stack([line.gather(1, (x0 + k).clamp(0, width - 1)[:, None])[:, 0] for k in (-1, 0, 1)], dim=1)
+    curvature = near[:, 0] - 2 * near[:, 1] + near[:, 2]
+    delta = torch.where(curvature.abs() > 1e-9, 0.5 * (near[:, 0] - near[:, 2]) / curvature,
+                        torch.zeros_like(curvature))
+    x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
+    # along the height: the quarters' parts of the line's sum, in its sign
+    part = _band_parts(lines, tilt_index.tolist(), x0.tolist()).detach()  # (B, nbands)
+    nbands = part.shape[1]
+    quarter = torch.arange(nbands, device=device) * 4 // nbands
+    quarters = torch.zeros(batch, 4, device=device, dtype=part.dtype).index_add_(1, quarter, part)
+    quarters = quarters * torch.sign(near[:, 1].detach())[:, None]
+    share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
+    along = (share <= params.line_quarter_share) & ((quarters <= 0).sum(dim=1) <= 1)
+    found = (z >= params.line_z_min) & along & torch.isfinite(x)
+    return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found}
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
