@@ -17,6 +17,12 @@ What the paper's methods could not use, and this detector does:
   and the image itself is never resampled (no interpolation blur of a sub-pixel line, and much less work).
 - **Sub-pixel position.** Each ridge point is placed by a parabola through its second
   differences, and the line is refined by weighted least squares over the points near it.
+- **A second look at the whole line.** Where the votes find nothing, the signed thin-ridge
+  response (now forgiving flank differences at the noise level) is rectified and summed along
+  every candidate line over the whole height, a two-stage Radon transform: no threshold per point,
+  so a wire of 3 grey levels in noise of 3, which gives no ridge point at all, adds up to 14-17
+  standard deviations over 187 blocks. A line must also answer along the height (no quarter may
+  hold most of its sum), so a crack, a cable's end or a glare streak is not taken for it.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
   profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
   for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
