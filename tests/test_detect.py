@@ -327,3 +327,23 @@ def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly
     # The default detector's second look finds every faint frame, frame 20 included, without the prior.
     run_detect([folder], out=tmp_path / "default.csv", track=False, **quiet)
     assert [r["found"] for r in _rows(tmp_path / "default.csv")] == ["true"] * 4 + ["false"] * 2 + ["true"]
+
+
+def test_with_the_prior_a_missed_frame_is_looked_at_near_the_last_wire_before_the_second_look(tmp_path):
+    """Frame 1 holds a faint line where frame 0's wire was (the windowed votes find it) and a
+    stronger faint line elsewhere (the second look, summing the whole frame, prefers that one)."""
+    rng = np.random.default_rng(0)
+    columns = np.arange(800)
+    image = 100 + rng.normal(0, 3, (600, 800))
+    for amplitude, x in ((6.0, 400.3), (7.0, 600.2)):
+        line = np.exp(-0.5 * ((columns - x) / 0.6) ** 2)
+        image += amplitude * line / line.sum()
+    folder = tmp_path / "sequence"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "00000.png"), _faint_frame(14.0, 100))
+    cv2.imwrite(str(folder / "00001.png"), np.clip(np.rint(image), 0, 255).astype(np.uint8))
+    quiet = dict(camera=FLAT_800, workers=0, batch_size=2, progress=False, log=lambda m: None)
+    run_detect([folder], out=tmp_path / "track.csv", **quiet)
+    run_detect([folder], out=tmp_path / "alone.csv", track=False, **quiet)
+    tracked, alone = _rows(tmp_path / "track.csv"), _rows(tmp_path / "alone.csv")
+    assert abs(float(tracked[1]["x"]) - 400.3) < 1 and abs(float(alone[1]["x"]) - 600.2) < 1

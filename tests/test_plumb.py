@@ -137,20 +137,20 @@ def test_a_window_lowers_the_bar_only_where_it_looks():
         plumb_line_from_blocks(blocks, height=600, window=torch.zeros(2))
 
 
-def _partial_line(amplitude: float, seed: int, rows: int, x: float = 400.3) -> torch.Tensor:
-    """_faint_line's noise with the line over the top ``rows`` rows only (a crack, a cable's end)."""
+def _partial_line(amplitude: float, seed: int, rows: int, x: float = 400.3, first: int = 0) -> torch.Tensor:
+    """_faint_line's noise with the line over ``rows`` rows from ``first`` only (a crack, a cable's end)."""
     rng = np.random.default_rng(seed)
     line = np.exp(-0.5 * ((np.arange(800) - x) / 0.6) ** 2)
     image = 100 + rng.normal(0, 3, (600, 800))
-    image[:rows] += amplitude * line / line.sum()
+    image[first:first + rows] += amplitude * line / line.sum()
     return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_the_line_sum_look_finds_a_faint_wire_the_votes_miss(seed):
-    """3 grey levels x pixels in noise of 3: no ridge point stands out (votes z about 3), but summed
-    over the whole height the ridge stands 14-17 robust deviations above the rest."""
-    blocks = row_blocks(_faint_line(3.0, seed=seed))
+    """4 grey levels x pixels in noise of 3: no ridge point stands out (votes z about 3), but summed
+    over the whole height the ridge stands 21-25 robust deviations above the rest."""
+    blocks = row_blocks(_faint_line(4.0, seed=seed))
     votes = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(votes["found"][0]) and float(votes["z"][0]) < 5
     both = plumb_line_from_blocks(blocks, height=600)
@@ -167,10 +167,13 @@ def test_the_line_sum_look_does_not_run_where_the_votes_found_the_wire():
 
 
 def test_the_line_sum_look_wants_the_whole_height():
-    """A line over the top 30 % of the frame sums well above line_z_min, but one quarter of the
-    height holds most of it: not a wire. Noise alone gives nothing either."""
+    """A line over the top 30 % of the frame sums well above line_z_min (z 19-22), but one quarter of
+    the height holds most of it: not a wire. Noise alone gives nothing either."""
     for seed in range(3):
-        out = plumb_line_from_blocks(row_blocks(_partial_line(10.0, seed, rows=180)), height=600)
+        out = plumb_line_from_blocks(row_blocks(_partial_line(12.0, seed, rows=180)), height=600)
+        assert float(out["line_z"][0]) >= PlumbParams().line_z_min and not bool(out["found"][0])
+        # across the border of two quarters (each holds under 65 %): its strongest bands hold most of it
+        out = plumb_line_from_blocks(row_blocks(_partial_line(14.0, seed, rows=140, first=90)), height=600)
         assert float(out["line_z"][0]) >= PlumbParams().line_z_min and not bool(out["found"][0])
     for seed in range(10):
         out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)

@@ -17,7 +17,7 @@ it was on gets an error row.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
 import numpy as np
@@ -145,15 +145,20 @@ class PlumbEngine:
 
     def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str,
                  paths: Sequence[str] | None = None) -> list[Detection]:
-        from wirenet.plumb import plumb_line_from_blocks
+        from wirenet.plumb import line_sum_look, plumb_line_from_blocks
 
         means = torch.stack([m for m, _ in prepared]).to(self.device)
         height, width = prepared[0][1], means.shape[-1]
+        tracking = self.tracks is not None and paths is not None
+        # With the prior, a frame the votes miss is looked at near the last wire first, and only
+        # then by the second look: a faint frame's wire is likelier where it just was.
+        votes_only = replace(self.params, line_z_min=None)
         with torch.no_grad():
-            out = plumb_line_from_blocks(means, height=height, camera=camera, params=self.params)
+            out = plumb_line_from_blocks(means, height=height, camera=camera,
+                                         params=votes_only if tracking else self.params)
         detections = [Detection(bool(f), float(x) if f else None, float(z))
                       for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
-        if self.tracks is None or paths is None:
+        if not tracking:
             return detections
         for i, path in enumerate(paths):  # in file order: each frame's window follows the frames before
             window = None if detections[i].found else self.tracks.window(path, width=width)
@@ -163,6 +168,11 @@ class PlumbEngine:
                                                    window=torch.tensor([window]))
                 if bool(again["found"][0]):
                     detections[i] = Detection(True, float(again["x"][0]), float(again["z"][0]))
+            if not detections[i].found and self.params.line_z_min is not None:
+                with torch.no_grad():
+                    look = line_sum_look(means[i:i + 1], height=height, camera=camera, params=self.params)
+                if bool(look["found"][0]):
+                    detections[i] = Detection(True, float(look["x"][0]), float(look["z"][0]))
             self.tracks.update(path, detections[i].found, detections[i].x, width=width)
         return detections
 

@@ -20,9 +20,10 @@ What the paper's methods could not use, and this detector does:
 - **A second look at the whole line.** Where the votes find nothing, the signed thin-ridge
   response (now forgiving flank differences at the noise level) is rectified and summed along
   every candidate line over the whole height, a two-stage Radon transform: no threshold per point,
-  so a wire of 3 grey levels in noise of 3, which gives no ridge point at all, adds up to 14-17
-  standard deviations over 187 blocks. A line must also answer along the height (no quarter may
-  hold most of its sum), so a crack, a cable's end or a glare streak is not taken for it.
+  so a wire of 4 grey levels in noise of 3, which gives no ridge point at all, adds up to 21-25
+  standard deviations over 200 blocks. A line must also answer along the height (its strongest
+  bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
+  for it.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
   profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
   for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
@@ -48,7 +49,8 @@ from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
 from wirenet.ops.thin_ridge import thin_ridge
 
-__all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "PlumbLineDetector", "detect_plumb"]
+__all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "line_sum_look", "PlumbLineDetector",
+           "detect_plumb"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -83,8 +85,10 @@ class PlumbParams:
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
         line_quarter_share: and no quarter of the height may hold more than this share of the
-            line's sum, and at most one quarter may be negative: a wire answers along the height,
-            a crack, a cable end or a glare streak over part of it.
+            line's sum, and at most one quarter may be against it: a wire answers along the height
+            (fading, perhaps), a crack, a cable's end or a glare streak over part of it.
+        line_top_share: nor may the quarter of the height's bands (of 8 block rows) with the
+            largest parts, wherever they are: a crack across a quarter's border.
     """
 
     block_rows: int = 16
@@ -99,9 +103,10 @@ class PlumbParams:
     segments: int = 8
     segment_saturation: float = 0.05
     window_z_min: float = 5.0
-    line_z_min: float | None = 14.0
+    line_z_min: float | None = 16.0
     line_tolerance: float = 3.0
     line_quarter_share: float = 0.65
+    line_top_share: float = 0.7
 
 
 @lru_cache(maxsize=16)
@@ -422,6 +427,35 @@ def _band_parts(lines: _LineSums, tilt_index: list, x0: list) -> torch.Tensor:
         for j in range(nbands)]) for b, (i, x) in enumerate(zip(tilt_index, x0))])
 
 
+def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
+                  params: PlumbParams = PlumbParams()) -> dict[str, torch.Tensor]:
+    """The detector's second look on its own: :func:`row_blocks` output ``(B, 1, Hb, W)`` of images
+    ``height`` rows high -> ``(B,)`` tensors ``x``, ``tilt``, ``z`` (of the line sum) and ``found``.
+
+    :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
+    :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
+    (:class:`wirenet.detect.PlumbEngine` looks near the previous frame's wire first).
+
+    Example:
+        >>> image = torch.full((1, 1, 600, 800), 100.0) + 3 * torch.randn(1, 1, 600, 800)
+        >>> image[..., 400] -= 2.0  # far below what a ridge point needs, summed over 600 rows
+        >>> look = line_sum_look(row_blocks(image), height=600)
+        >>> bool(look["found"][0]), round(float(look["x"][0]))
+        (True, 400)
+    """
+    check_image_batch(means, "means")
+    if params.line_z_min is None:
+        raise ValueError("params.line_z_min is None: the second look is turned off")
+    width = means.shape[-1]
+    block = _block_size(width, params)
+    if height // block != means.shape[2]:
+        raise ValueError(f"means holds {means.shape[2]} rows of blocks, but images {height} rows high give "
+                         f"{height // block} blocks of {block} rows")
+    if camera is not None:
+        camera = camera.for_image(width, height)
+    return _line_sum_look(means if means.is_floating_point() else means.float(), height, camera, params, block)
+
+
 def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
                    block: int) -> dict[str, torch.Tensor]:
     """The second look: the signed thin-ridge response, rectified, summed along every line."""
@@ -457,14 +491,19 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     delta = torch.where(curvature.abs() > 1e-9, 0.5 * (near[:, 0] - near[:, 2]) / curvature,
                         torch.zeros_like(curvature))
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
-    # along the height: the quarters' parts of the line's sum, in its sign
+    # along the height: the bands' parts of the line's sum, in its sign; the quarter of the bands
+    # with the largest parts must not hold most of it, wherever they are (a crack spans a few),
     part = _band_parts(lines, tilt_index.tolist(), x0.tolist()).detach()  # (B, nbands)
+    part = part * torch.sign(near[:, 1].detach())[:, None]
     nbands = part.shape[1]
+    positive = part.clamp_min(0).sum(dim=1).clamp_min(1e-9)
+    top_share = part.topk(max(1, nbands // 4), dim=1).values.sum(dim=1) / positive
+    # and no quarter of the height holds most of it, at most one quarter against it
     quarter = torch.arange(nbands, device=device) * 4 // nbands
     quarters = torch.zeros(batch, 4, device=device, dtype=part.dtype).index_add_(1, quarter, part)
-    quarters = quarters * torch.sign(near[:, 1].detach())[:, None]
-    share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
-    along = (share <= params.line_quarter_share) & ((quarters <= 0).sum(dim=1) <= 1)
+    quarter_share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
+    along = ((top_share <= params.line_top_share) & (quarter_share <= params.line_quarter_share)
+             & ((quarters <= 0).sum(dim=1) <= 1))
     found = (z >= params.line_z_min) & along & torch.isfinite(x)
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found}
 
