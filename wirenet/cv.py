@@ -129,11 +129,11 @@ def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
 
     Notes:
         Measured against the installed cv2 (5.1) by ``tests/test_hough_probabilistic.py`` and
-        ``tests/test_cv.py``: identical arrays, rows in order, on 1,040 hypothesis-drawn batches of
-        random and drawn-line maps (1-80 px sides, ``rho`` 0.5-2, ``theta`` 0.003-0.035,
-        ``threshold`` 0-30, ``minLineLength`` 0-30, ``maxLineGap`` 0-6), on five photographs'
-        Canny edges and on the twin's edge maps of all four methods, at 800 x 600 and at
-        4000 x 3000.
+        ``tests/test_cv.py``: identical arrays, rows in order, on every hypothesis-drawn batch of
+        random and drawn-line maps (70 per default run, 1,400 in two deep runs; 1-90 px sides,
+        ``rho`` 0.5-2, ``theta`` 0.003-0.035, ``threshold`` 0-30, ``minLineLength`` 0-30,
+        ``maxLineGap`` 0-6), on five photographs' Canny edges and on the twin's edge maps of all
+        four methods, at 800 x 600 and at 4000 x 3000.
 
     Example:
         >>> import cv2, numpy as np, torch
