@@ -20,8 +20,8 @@ What the paper's methods could not use, and this detector does:
 - **A second look at the whole line.** Where the votes find nothing, the signed thin-ridge
   response (now forgiving flank differences at the noise level) is rectified and summed along
   every candidate line over the whole height, a two-stage Radon transform: no threshold per point,
-  so a wire of 4 grey levels in noise of 3, which gives no ridge point at all, adds up to 21-25
-  standard deviations over 200 blocks. A line must also answer along the height (its strongest
+  so a line of 4 grey levels x pixels in noise of 3 grey levels (``tests/test_plumb.py``), which
+  gives no ridge point at all, adds up to 21-25 standard deviations over 200 blocks. A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
   for it.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
@@ -79,8 +79,8 @@ class PlumbParams:
             :func:`plumb_line_from_blocks`), e.g. a few pixels around the wire of the frame before.
         line_z_min: the second look, for a frame where the votes found no wire: the signed
             thin-ridge response summed along every candidate line over the whole height
-            (:func:`line_sums`), in robust standard deviations of that profile; a line at least
-            this high is the wire. ``None``: no second look.
+            (:func:`line_sum_look`), in robust standard deviations of that profile; a line at
+            least this high is the wire. ``None``: no second look.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
