@@ -101,9 +101,27 @@ def test_gradient_reaches_edge_map_and_points_the_right_way():
     grad = edges.grad[0, 0]
     assert torch.isfinite(grad).all()
     assert grad[:, 5].min() > 0 and float(grad[:, 10].abs().max()) == 0.0
-    check = edges.detach().clone().requires_grad_(True)
-    torch.autograd.gradcheck(lambda e: hough_accumulator(e, thetas=thetas, soft_rho=True, weighted=True),
-                             (check,), eps=1e-6, atol=1e-6)
+    for soft_rho in (True, False):
+        check = edges.detach().clone().requires_grad_(True)
+        torch.autograd.gradcheck(lambda e: hough_accumulator(e, thetas=thetas, soft_rho=soft_rho, weighted=True),
+                                 (check,), eps=1e-6, atol=1e-6)
+
+
+def test_gradient_reaches_the_pixels_that_are_zero():
+    # the votes are linear in every pixel, so a pixel at 0 (e.g. an edge below Canny's threshold)
+    # must learn how much it would add: gradcheck perturbs it off 0, where it votes
+    thetas = torch.linspace(-0.05, 0.05, 3)
+    edges = torch.zeros(1, 1, 10, 12, dtype=torch.float64)
+    edges[0, 0, :, 3] = 1.0
+    for soft_rho in (True, False):
+        for start in (edges, torch.zeros_like(edges)):
+            check = start.clone().requires_grad_(True)
+            torch.autograd.gradcheck(lambda e: hough_accumulator(e, thetas=thetas, soft_rho=soft_rho, weighted=True),
+                                     (check,), eps=1e-6, atol=1e-6)
+    check = torch.zeros_like(edges).requires_grad_(True)
+    offset = hough_grid(10, 12, thetas=thetas).rho_offset
+    hough_accumulator(check, thetas=thetas, weighted=True)[0, 1, offset + 8].backward()
+    assert float(check.grad[0, 0, :, 8].min()) == 1.0 and float(check.grad[0, 0, :, 3].abs().max()) == 0.0
 
 
 def test_bad_input():

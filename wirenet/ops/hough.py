@@ -114,7 +114,8 @@ def hough_accumulator(edges: torch.Tensor, *, rho: float = 1.0, theta: float = m
     Args:
         edges: ``(B, 1, H, W)`` edge or ridge map (0/255 from Canny, or any non-negative weights).
         rho, theta, min_theta, max_theta, thetas: the grid, as in :func:`hough_grid`.
-        weighted: vote with the pixel's value instead of 1 (differentiable in ``edges``).
+        weighted: vote with the pixel's value instead of 1 (differentiable in ``edges``: the
+            gradient reaches every pixel, zeros included, as the votes are linear in them).
         soft_rho: split each vote (1, or the pixel's value when ``weighted``) between the two
             nearest ρ bins by distance instead of rounding, so the votes move smoothly with a
             line's sub-bin position.
@@ -139,13 +140,57 @@ def hough_accumulator(edges: torch.Tensor, *, rho: float = 1.0, theta: float = m
                       thetas=thetas, device=edges.device)
     num_theta, num_rho = grid.thetas.numel(), grid.num_rho
     weights_map = edges[:, 0]
-    b, y, x = torch.nonzero(weights_map, as_tuple=True)
     dtype = torch.float32 if not edges.is_floating_point() or edges.dtype != torch.float64 else torch.float64
+    if weighted and torch.is_grad_enabled() and edges.requires_grad:
+        return _WeightedVotes.apply(weights_map, grid, dtype, soft_rho)
+    b, y, x = torch.nonzero(weights_map, as_tuple=True)
     if b.numel() == 0:
         out = torch.zeros(batch, num_theta, num_rho, dtype=dtype, device=edges.device)
         return out + 0 * weights_map.sum() if edges.requires_grad else out  # keep the graph connected
     values = weights_map[b, y, x].to(dtype) if weighted else None
     return _accumulate(b, y, x, values, batch, grid, dtype=dtype, soft_rho=soft_rho)
+
+
+class _WeightedVotes(torch.autograd.Function):
+    """Weighted votes with the gradient of the linear map they are: for every pixel, zeros included.
+
+    The forward pass visits the non-zero pixels only (a zero weight adds nothing), but the votes
+    are linear in every pixel's weight, so the backward pass is the dense transpose: each pixel
+    gets the sum, over the angles, of the upstream gradient at the bins it would vote into. A
+    sparse backward would give a pixel that is 0 now (e.g. a Canny candidate below the threshold)
+    no gradient, and a threshold could never learn to reveal a line it does not yet see.
+    """
+
+    @staticmethod
+    def forward(ctx, weights_map, grid, dtype, soft_rho):
+        ctx.grid, ctx.soft_rho, ctx.shape, ctx.map_dtype = grid, soft_rho, weights_map.shape, weights_map.dtype
+        b, y, x = torch.nonzero(weights_map, as_tuple=True)
+        if b.numel() == 0:
+            return torch.zeros(weights_map.shape[0], grid.thetas.numel(), grid.num_rho, dtype=dtype,
+                               device=weights_map.device)
+        return _accumulate(b, y, x, weights_map[b, y, x].to(dtype), weights_map.shape[0], grid, dtype=dtype,
+                           soft_rho=soft_rho)
+
+    @staticmethod
+    def backward(ctx, grad_acc):
+        grid = ctx.grid
+        batch, height, width = ctx.shape
+        device = grad_acc.device
+        xf = torch.arange(width, device=device, dtype=torch.float32)[None, :]
+        yf = torch.arange(height, device=device, dtype=torch.float32)[:, None]
+        grad_map = torch.zeros(batch, height * width, dtype=grad_acc.dtype, device=device)
+        for t in range(grid.thetas.numel()):  # one angle at a time bounds the memory at (B, H, W)
+            # the forward pass's float32 operations, so each pixel reads the bins it voted into
+            r_float = (xf * grid.tab_cos[t] + yf * grid.tab_sin[t]).flatten()
+            row = grad_acc[:, t]
+            if ctx.soft_rho:
+                low = torch.floor(r_float)
+                frac = (r_float - low).to(grad_acc.dtype)
+                idx = low.long() + grid.rho_offset
+                grad_map += row[:, idx] * (1 - frac) + row[:, idx + 1] * frac
+            else:
+                grad_map += row[:, torch.round(r_float).long() + grid.rho_offset]
+        return grad_map.view(batch, height, width).to(ctx.map_dtype), None, None, None
 
 
 def _accumulate(b: torch.Tensor, y: torch.Tensor, x: torch.Tensor, values: torch.Tensor | None, batch: int,
