@@ -237,3 +237,21 @@ def test_load_labelled_names_a_missing_image(tmp_path):
         handle.write("RtoR/999.png,12\n")
     with pytest.raises(ValueError, match="999.png: no such image file"):
         learn.load_labelled(folder)
+
+
+def test_a_wire_below_the_high_threshold_pulls_it_down_although_a_crack_wins():
+    # a crack (strong line) beats a faint wire that hysteresis drops: the loss's way out must be
+    # "reveal the wire" (a lower high threshold), not "fewer edges everywhere" (a higher one)
+    rng = np.random.default_rng(3)
+    image = rng.normal(100, 2, (H, W))
+    image[:, 12] += 140
+    image[:, 40] += 45
+    images = torch.from_numpy(image.clip(0, 255).astype(np.uint8))[None, None]
+    truth = torch.tensor([40.0], dtype=torch.float64)
+    pipe = learn.build_learnable("gch", "RtoR", _camera())
+    learn._freeze_fixed(pipe)
+    with torch.no_grad():
+        out, _, _, _ = learn.forward_parts(pipe, images)
+    assert abs(float(out.x[0]) - 12) < 2  # the crack wins with the hand-set values
+    _loss(pipe, images, truth).backward()
+    assert float(pipe.front_end.canny.high.grad) > 0

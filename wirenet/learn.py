@@ -24,13 +24,15 @@ each image's width as everywhere in wirenet (:meth:`wirenet.reference.ReferenceP
 Gradient training (:func:`train`, ``--search gradient``) keeps the forward pass OpenCV-exact and
 takes the gradients of the ops' surrogates (straight-through: the loss it lowers is the deployed
 pipeline's). Since the exact forward is piecewise constant in the thresholds, the loss
-(:func:`detection_loss`) has three terms that each give a gradient where the detector is wrong:
+(:func:`detection_loss`) has four hinges on log-votes that each give a gradient where the detector
+is wrong or only just right:
 
-- ``peak``: cross-entropy of a softmax over the accumulator's cells (of ``log(1 + votes) / 0.1``)
-  against the cells within 3 px of the labelled x (wire images), which pushes the votes of the
-  true line up and those of competing lines down;
+- ``separation``: the true line's votes (cells within 3 px of the labelled x) at least 20 % ahead
+  of every other line's (wire images);
+- ``support``: the true line voted for by at least 30 % of the image's rows (wire images), so that
+  "no edges at all" is no cheap way out of losing to a crack;
 - ``x``: ``log(1 + (dx / tol)^2)`` of the head's soft x against the label (wire images);
-- ``found``: binary cross-entropy of ``log(score / min_votes) / 0.1`` against "has a wire".
+- ``found``: the head's score 20 % above ``min_votes`` on wire images, 20 % below it on the others.
 
 Parameters are updated by Adam with a step size per parameter in its own units (e.g. 8 % of the
 start value of a Canny threshold), then projected into the ranges above. The baseline
@@ -97,12 +99,12 @@ RANGES: dict[str, tuple[float, float]] = {
     "canny_low": (0.0, 1000.0), "canny_high": (0.0, 1000.0), "band_deg": (0.5, MAX_BAND_DEG),
     "min_votes": (1.0, 1e5), "temperature": (0.01, 1.0),
 }
-#: Width of the found/not-found logit in log(score / min_votes): a score 10 % above the
-#: threshold is one logit unit.
-_FOUND_SOFTNESS = 0.1
-#: The peak term's softmax temperature on log(1 + votes): a line with half the best one's votes
-#: weighs about 2^-10 of it.
-_PEAK_TEMPERATURE = 0.1
+#: Width of the loss's hinges in log-votes: 10 % more votes is one unit of the hinge.
+_HINGE_SOFTNESS = 0.1
+#: The margin each hinge asks for: 20 % more votes than the competitor or the threshold.
+_MARGIN = math.log(1.2)
+#: The support term asks the true line for votes from this fraction of the image's rows.
+_SUPPORT_ROWS = 0.3
 
 
 # ----------------------------------------------------------------------------- modules
@@ -419,8 +421,8 @@ def _cell_x(grid, frame: Frame, dtype: torch.dtype) -> torch.Tensor:
 
 
 def detection_loss(out: SoftDetections, accumulator: torch.Tensor, grid, frame: Frame, truth: torch.Tensor,
-                   min_votes: torch.Tensor, *, peak_weight: float = 1.0, x_weight: float = 1.0,
-                   found_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
+                   min_votes: torch.Tensor, *, separation_weight: float = 1.0, support_weight: float = 1.0,
+                   x_weight: float = 1.0, found_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
     """The training loss of a batch and its parts (see the module docstring).
 
     Args:
@@ -428,33 +430,57 @@ def detection_loss(out: SoftDetections, accumulator: torch.Tensor, grid, frame: 
         accumulator: ``(B, Θ, R)`` votes, grid and frame: what the head saw.
         truth: ``(B,)`` float64 labelled x, ``nan`` where the image holds no wire.
         min_votes: the head's threshold in votes at this frame's width (0-d tensor, with gradient).
-        peak_weight, x_weight, found_weight: the terms' weights.
+        separation_weight, support_weight, x_weight, found_weight: the terms' weights.
 
     Returns:
-        ``(loss, {"peak", "x", "found"})``: the loss a 0-d tensor, the parts as numbers. Each term
-        is a mean over the images it applies to (0 when none does).
+        ``(loss, {"separation", "support", "x", "found"})``: the loss a 0-d tensor (the mean over
+        the batch of each image's terms), the parts as numbers (means over the images each applies to).
+
+    Notes:
+        All four terms are hinges, ``softplus(z / 0.1)``, on log-votes ``L = log(1 + votes)``:
+        scaling every vote alike (a higher threshold, a stronger blur) moves no difference of
+        logs. With ``t`` the soft maximum of ``L`` over the cells within 3 px of the label and
+        ``c`` that over the other cells:
+
+        - separation: ``c - t + log 1.2``, the true line ahead of every other by 20 %;
+        - support: ``log(0.3 H) - t``, the true line voted for by 30 % of the ``H`` rows. Without
+          it, losing to a crack has a way out that costs little: no edges at all (``t = c = 0``,
+          and a lower ``min_votes``); the earlier cross-entropy over cells even preferred it
+          (measured: GCH's high threshold then rose every step until no edge was left);
+        - found: ``log(min_votes) - log(1 + score) + log 1.2`` on wire images, the opposite on
+          images without one (``log(1 + score)``, so that a score of 0 still has a gradient);
+        - x: ``log(1 + (dx / tol)^2)`` of the head's soft x against the label (wire images).
     """
     dtype = torch.float64
     truth = truth.to(device=accumulator.device, dtype=dtype)
     wire = ~torch.isnan(truth)
     tolerance = reference_tolerance(frame.width)
-    zero = accumulator.new_zeros((), dtype=dtype)
-    peak = x_term = zero
-    if bool(wire.any()):
-        # log-votes: scaling every vote (a higher threshold, a stronger blur) shifts all logits
-        # alike and cannot lower the loss; only the true line gaining on the others can
-        logits = torch.log1p(accumulator[wire].to(dtype).flatten(1)) / _PEAK_TEMPERATURE
-        cell_x = _cell_x(grid, frame, dtype).flatten()
-        near = (cell_x[None] - truth[wire][:, None]).abs() <= max(tolerance, 3.0)
-        target = torch.logsumexp(torch.where(near, logits, torch.full_like(logits, -math.inf)), dim=1)
-        target = torch.where(near.any(dim=1), target, logits.min(dim=1).values)  # the line left the crop
-        peak = (torch.logsumexp(logits, dim=1) - target).mean()
-        dx = (out.x[wire].to(dtype) - truth[wire]) / tolerance
-        x_term = torch.log1p(dx * dx).mean()
-    found_logit = (torch.log(out.score.to(dtype).clamp(min=1e-6)) - torch.log(min_votes.to(dtype))) / _FOUND_SOFTNESS
-    found = F.binary_cross_entropy_with_logits(found_logit, wire.to(dtype))
-    loss = peak_weight * peak + x_weight * x_term + found_weight * found
-    return loss, {"peak": float(peak.detach()), "x": float(x_term.detach()), "found": float(found.detach())}
+    log_votes = torch.log1p(accumulator.to(dtype).flatten(1))
+    cell_x = _cell_x(grid, frame, dtype).flatten()
+    near = (cell_x[None] - torch.nan_to_num(truth)[:, None]).abs() <= max(tolerance, 3.0)
+    none = torch.full_like(log_votes, -math.inf)
+    h = _HINGE_SOFTNESS
+    true_line = h * torch.logsumexp(torch.where(near, log_votes, none) / h, dim=1)
+    true_line = torch.where(near.any(dim=1), true_line, torch.zeros_like(true_line))  # the line left the crop
+    others = h * torch.logsumexp(torch.where(near, none, log_votes) / h, dim=1)
+    separation = F.softplus((others - true_line + _MARGIN) / h)
+    support = F.softplus((math.log(_SUPPORT_ROWS * frame.height) - true_line) / h)
+    log_threshold = torch.log(min_votes.to(dtype))
+    log_score = torch.log1p(out.score.to(dtype).clamp(min=0))
+    found = torch.where(wire, F.softplus((log_threshold - log_score + _MARGIN) / h),
+                        F.softplus((log_score - log_threshold + _MARGIN) / h))
+    dx = (out.x.to(dtype) - torch.nan_to_num(truth)) / tolerance
+    x_term = torch.log1p(dx * dx)
+    zero = torch.zeros_like(found)
+    per_image = (found_weight * found + torch.where(
+        wire, separation_weight * separation + support_weight * support + x_weight * x_term, zero))
+
+    def part(values: torch.Tensor, where: torch.Tensor) -> float:
+        return float(values.detach()[where].mean()) if bool(where.any()) else 0.0
+
+    everywhere = torch.ones_like(wire)
+    return per_image.mean(), {"separation": part(separation, wire), "support": part(support, wire),
+                              "x": part(x_term, wire), "found": part(found, everywhere)}
 
 
 def reference_tolerance(width: int) -> float:
