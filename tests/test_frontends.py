@@ -55,6 +55,17 @@ def test_ridge_cnn_rejects_a_bad_fraction():
         ridge_cnn(torch.zeros(1, 1, 4, 4), RidgeNet(channels=2), keep_fraction=0.0)
 
 
+def test_a_pixel_left_out_of_the_map_still_gets_a_gradient():
+    net = RidgeNet(channels=2, seed=0)
+    images, _ = _batch([20])
+    out = ridge_cnn(images, net, keep_fraction=0.01)
+    left_out = out.detach() == 0
+    assert bool(left_out.any())
+    (out * left_out).sum().backward()  # the value there is 0, its gradient is that of the net's output
+    assert float((out * left_out).detach().abs().max()) == 0.0
+    assert all(bool(p.grad.abs().sum() > 0) for p in net.parameters())
+
+
 def test_the_cnn_plugs_into_the_pipeline_and_learns():
     pipe = learn.build_learnable("gch", "RtoR", _camera(), frontend="cnn", cnn_channels=4, seed=1)
     learn._freeze_fixed(pipe)

@@ -49,7 +49,8 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
         ``(B, 1, H, W)`` float32, ``255 * sigmoid(logits)`` where kept, else 0: bounded like a
         Canny map, never negative (votes are weights), and sparse, because the accumulator's cost
         grows with the non-zero pixels (a dense map costs 50 times a Canny map's votes). The
-        selection is piecewise constant; gradients reach the kept pixels.
+        selection is piecewise constant and straight-through: gradients reach every pixel, as
+        if it were kept.
 
     Example:
         >>> out = ridge_cnn(torch.zeros(1, 1, 8, 8), RidgeNet(channels=2, seed=0), keep_fraction=1.0)
@@ -69,7 +70,9 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
         # the threshold from every 7th pixel: a quantile of the whole map costs a full sort
         level = torch.quantile(y.flatten(1)[:, ::7], 1 - keep_fraction, dim=1).view(-1, 1, 1, 1)
         keep &= y >= level
-    return y * keep
+    # straight-through selection: a pixel left out still learns what its votes would add (the
+    # accumulator's gradient reaches every pixel), so the net can raise a wire it does not yet keep
+    return y * keep + (y - y.detach()) * ~keep
 
 
 class RidgeNet(nn.Module):
