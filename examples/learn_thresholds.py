@@ -76,7 +76,8 @@ def run(args: argparse.Namespace, root: Path) -> None:
                 start = time.perf_counter()
                 code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--preset", preset,
                                 "--out", str(out), "--search", search, "--epochs", str(args.epochs),
-                                "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--no-progress"])
+                                "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--no-progress",
+                                "--augment", args.augment, "--lr-scale", str(args.lr_scale)])
                 if code:
                     raise SystemExit(code)
                 print(f"[{tag}] {preset} {search}: {time.perf_counter() - start:.0f} s", flush=True)
@@ -124,6 +125,9 @@ if __name__ == "__main__":
     parser.add_argument("--epochs", type=int, default=4)
     parser.add_argument("--batch-size", type=int, default=2)
     parser.add_argument("--both-ways", action="store_true", help="also train on session 3 and test on 1, 2, 4")
+    parser.add_argument("--augment", choices=learn.AUGMENTS, default="exposure",
+                        help="wirenet learn --augment, for both searches (default exposure)")
+    parser.add_argument("--lr-scale", type=float, default=1.0, help="wirenet learn --lr-scale")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.dir:

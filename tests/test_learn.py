@@ -255,3 +255,25 @@ def test_a_wire_below_the_high_threshold_pulls_it_down_although_a_crack_wins():
     assert abs(float(out.x[0]) - 12) < 2  # the crack wins with the hand-set values
     _loss(pipe, images, truth).backward()
     assert float(pipe.front_end.canny.high.grad) > 0
+
+
+def test_exposure_scales_rounds_and_clips():
+    images = torch.tensor([[[[0, 3, 100, 200]]], [[[0, 3, 100, 200]]]], dtype=torch.uint8)
+    out = learn.exposure(images, torch.tensor([0.5, 2.0]))
+    assert out.dtype == torch.uint8
+    assert out[0].flatten().tolist() == [0, 2, 50, 100] and out[1].flatten().tolist() == [0, 6, 200, 255]
+
+
+@pytest.mark.parametrize("search", ["gradient", "random"])
+def test_exposure_augmentation_validates_on_a_copy_at_another_exposure(tmp_path, search):
+    train_dir = _labelled(tmp_path / "train", [20, 33, None])
+    result = learn.train(train_dir, train_dir, out=tmp_path / "a.json", search=search, epochs=1, progress=False,
+                         augment="exposure", log=lambda m: None, plot=None)
+    info = result["training"]["RtoR"]
+    assert info["augment"] == "exposure" and info["val_images"] == 6
+    with pytest.raises(ValueError, match="--augment 'blur'"):
+        learn.train(train_dir, train_dir, out=tmp_path / "b.json", augment="blur", progress=False)
+    # another augmentation is another configuration: its checkpoint is not resumed
+    with pytest.raises(ValueError, match="another configuration"):
+        learn.train(train_dir, train_dir, out=tmp_path / "a.json", search=search, epochs=2, progress=False,
+                    log=lambda m: None, plot=None)

@@ -136,6 +136,9 @@ def build_parser() -> argparse.ArgumentParser:
                             "number of pipeline evaluations (default gradient)")
     learn.add_argument("--frontend", choices=("paper", "cnn"), default="paper",
                        help="the preset's front-end, or a small CNN (weights saved next to --out)")
+    learn.add_argument("--augment", choices=("none", "exposure"), default="none",
+                       help="exposure: train on images also shown 1/4 to 4 times darker or brighter, and validate "
+                            "on a darker or brighter copy of each validation image too (default none)")
     learn.add_argument("--epochs", type=_positive_int, default=6,
                        help="passes over --train (random search: candidates); default 6")
     learn.add_argument("--patience", type=_positive_int, default=3,
@@ -286,6 +289,7 @@ def _learn(args, parser) -> int:
         result = train(args.train, args.val, out=args.out, preset=args.preset, view=args.view,
                        frontend=args.frontend, search=args.search, epochs=args.epochs, patience=args.patience,
                        batch_size=args.batch_size, lr_scale=args.lr_scale, seed=args.seed, camera=camera,
+                       augment=args.augment,
                        device=args.device, restart=args.restart, progress=not args.no_progress, plot=args.plot,
                        log=lambda m: print(m, file=sys.stderr))
     except ValueError as exc:

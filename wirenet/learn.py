@@ -84,8 +84,8 @@ from wirenet.ops.segments import vertical_band
 # _roi: Pipeline.forward's crop rule, shared rather than copied
 from wirenet.pipeline import PaperFrontEnd, Pipeline, _roi
 
-__all__ = ["MAX_BAND_DEG", "PARAMS_FORMAT", "RANGES", "BandVotes", "FoundHead", "Sample", "build_learnable",
-           "detection_loss", "evaluate", "forward_parts", "get_values", "load_labelled", "load_params",
+__all__ = ["AUGMENTS", "MAX_BAND_DEG", "PARAMS_FORMAT", "RANGES", "BandVotes", "FoundHead", "Sample", "build_learnable",
+           "detection_loss", "evaluate", "exposure", "forward_parts", "get_values", "load_labelled", "load_params",
            "params_engine", "project_", "random_search", "save_params", "set_values_", "split_twin", "train"]
 
 PARAMS_FORMAT = "wirenet-params/1"
@@ -105,6 +105,9 @@ _HINGE_SOFTNESS = 0.1
 _MARGIN = math.log(1.2)
 #: The support term asks the true line for votes from this fraction of the image's rows.
 _SUPPORT_ROWS = 0.3
+#: ``augment="exposure"`` draws factors up to this much darker or brighter.
+_EXPOSURE_RANGE = 4.0
+AUGMENTS = ("none", "exposure")
 
 
 # ----------------------------------------------------------------------------- modules
@@ -398,6 +401,40 @@ def _batches(data, batch_size: int, generator: torch.Generator | None):
     return [(data[g][0][idx], data[g][1][idx]) for g, idx in batches]
 
 
+def exposure(images: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
+    """Images as a longer or shorter exposure: each ``(N, 1, H, W)`` 8-bit image times its factor, rounded, clipped.
+
+    The augmentation of ``augment="exposure"``: a dark session is the same scene with less light
+    (fewer grey levels between wire and wall, the same quantisation), so thresholds learnt on
+    bright frames only are tuned to contrasts that a dark frame never reaches.
+
+    Example:
+        >>> exposure(torch.tensor([[[[100, 200]]]], dtype=torch.uint8), torch.tensor([0.5])).flatten().tolist()
+        [50, 100]
+    """
+    scaled = images.to(torch.float32) * factors.to(torch.float32).view(-1, 1, 1, 1)
+    return scaled.round().clamp(0, 255).to(torch.uint8)
+
+
+def _exposure_factors(n: int, generator: torch.Generator) -> torch.Tensor:
+    """Per image: 1 with probability 1/2, else log-uniform in [1/4, 4]."""
+    log_factor = (torch.rand(n, generator=generator, dtype=torch.float64) * 2 - 1) * math.log(_EXPOSURE_RANGE)
+    keep = torch.rand(n, generator=generator) < 0.5
+    return torch.where(keep, torch.ones(n, dtype=torch.float64), log_factor.exp())
+
+
+def _with_exposures(data, seed: int):
+    """``data`` and one copy of each image at another exposure: darker (1/4 to 1/2) or brighter (2 to 4), alternately."""
+    generator = torch.Generator().manual_seed(seed)
+    out = list(data)
+    for images, xs in data:
+        n = len(xs)
+        magnitude = (torch.rand(n, generator=generator, dtype=torch.float64) + 1) * math.log(2)
+        sign = torch.where(torch.arange(n) % 2 == 0, -1.0, 1.0).to(torch.float64)
+        out.append((exposure(images, (sign * magnitude).exp()), xs))
+    return out
+
+
 # ----------------------------------------------------------------------------- loss
 
 
@@ -580,6 +617,7 @@ def _fingerprint(**config: Any) -> str:
 def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str | os.PathLike, preset: str = "gch",
           view: str | None = None, frontend: str = "paper", search: str = "gradient", epochs: int = 6,
           patience: int = 3, batch_size: int = 4, lr_scale: float = 1.0, seed: int = 0, cnn_channels: int = 16,
+          augment: str = "none",
           camera: CameraModel | None = None, device: str = "cpu", restart: bool = False, progress: bool = True,
           plot: str | os.PathLike | None = None, log: Callable[[str], None] = print,
           stop_after_epochs: int | None = None) -> dict[str, Any]:
@@ -599,6 +637,11 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         batch_size: images per step.
         lr_scale: factor on every step size.
         seed: data order, CNN initialisation and random draws.
+        augment: ``"none"``, or ``"exposure"``: each training image of a gradient step is, with
+            probability 1/2, shown at an exposure log-uniform between 1/4 and 4 times its own
+            (:func:`exposure`), and both searches validate on the validation images plus one
+            copy of each, darker (1/4 to 1/2) or brighter (2 to 4), so that the parameters they
+            keep hold up under other light (e.g. a dark session never trained on).
         camera: the camera of every image; ``None``: each view's camera from the paper.
         restart: ignore an existing checkpoint.
         plot: where to draw loss and validation rate per epoch (PNG; needs matplotlib);
@@ -618,6 +661,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         raise ValueError(f"--frontend {frontend!r}: choose one of {', '.join(FRONTENDS)}")
     if search not in SEARCHES:
         raise ValueError(f"--search {search!r}: choose one of {', '.join(SEARCHES)}")
+    if augment not in AUGMENTS:
+        raise ValueError(f"--augment {augment!r}: choose one of {', '.join(AUGMENTS)}")
     if view is not None and view not in paper.VIEWS:
         raise ValueError(f"--view {view!r}: choose one of {', '.join(paper.VIEWS)}")
     if search == "random" and frontend == "cnn":
@@ -636,7 +681,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     ckpt_path = Path(str(out) + ".ckpt.pt")
     fingerprint = _fingerprint(train=os.path.realpath(train_dir), val=os.path.realpath(val_dir), preset=preset,
                                views=views, frontend=frontend, search=search, batch_size=batch_size,
-                               lr_scale=lr_scale, seed=seed, cnn_channels=cnn_channels, camera=camera)
+                               lr_scale=lr_scale, seed=seed, cnn_channels=cnn_channels, camera=camera,
+                               augment=augment)
     state: dict[str, Any] = {"fingerprint": fingerprint, "views": {}}
     if ckpt_path.exists() and not restart:
         state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
@@ -655,6 +701,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         if not val_samples_v:
             raise ValueError(f"{val_dir}: no labelled images of view {v} to validate on (--train has some)")
         val_data = _load_images(val_samples_v)
+        if augment == "exposure":
+            val_data = _with_exposures(val_data, seed)
         n_train = sum(len(x) for _, x in train_data)
         pipeline = build_learnable(preset, v, base, frontend=frontend, device=device, cnn_channels=cnn_channels,
                                    seed=seed)
@@ -690,6 +738,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
                     generator = torch.Generator().manual_seed(seed * 100003 + epoch)
                     loss_sum = 0.0
                     for batch, truth in _batches(train_data, batch_size, generator):
+                        if augment == "exposure":
+                            batch = exposure(batch, _exposure_factors(len(truth), generator))
                         out_b, acc, grid, frame = forward_parts(pipeline, batch)
                         loss, _ = detection_loss(out_b, acc, grid, frame, truth,
                                                  pipeline.head.min_votes_at(frame.width))
@@ -747,6 +797,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         result["views"][v] = entry
         result["training"][v] = {
             "train": str(train_dir), "val": str(val_dir), "train_images": n_train, "search": search,
+            "augment": augment, "val_images": sum(len(x) for _, x in val_data),
             "best_epoch": best["epoch"], "val_rate": best["val_rate"], "hand_set_val_rate": vs["hand_set_val_rate"],
             "evaluations": vs["evaluations"], "seconds": round(vs.get("seconds", 0.0), 1),
             "history": [{k: h[k] for k in ("epoch", "train_loss", "val_rate", "val_loss")} for h in vs["history"]],
