@@ -239,22 +239,41 @@ def test_load_labelled_names_a_missing_image(tmp_path):
         learn.load_labelled(folder)
 
 
-def test_a_wire_below_the_high_threshold_pulls_it_down_although_a_crack_wins():
-    # a crack (strong line) beats a faint wire that hysteresis drops: the loss's way out must be
-    # "reveal the wire" (a lower high threshold), not "fewer edges everywhere" (a higher one)
+def _crack_and_faint_wire(contrast: float):
     rng = np.random.default_rng(3)
     image = rng.normal(100, 2, (H, W))
     image[:, 12] += 140
-    image[:, 40] += 45
-    images = torch.from_numpy(image.clip(0, 255).astype(np.uint8))[None, None]
-    truth = torch.tensor([40.0], dtype=torch.float64)
+    image[:, 40] += contrast
+    return torch.from_numpy(image.clip(0, 255).astype(np.uint8))[None, None], torch.tensor([40.0], dtype=torch.float64)
+
+
+def _high_threshold_gradient(images, truth, canny_width: float | None = None) -> float:
     pipe = learn.build_learnable("gch", "RtoR", _camera())
     learn._freeze_fixed(pipe)
+    if canny_width is not None:
+        pipe.front_end.canny.relative_temperature = canny_width
     with torch.no_grad():
         out, _, _, _ = learn.forward_parts(pipe, images)
     assert abs(float(out.x[0]) - 12) < 2  # the crack wins with the hand-set values
     _loss(pipe, images, truth).backward()
-    assert float(pipe.front_end.canny.high.grad) > 0
+    return float(pipe.front_end.canny.high.grad)
+
+
+def test_a_wire_below_the_high_threshold_pulls_it_down_although_a_crack_wins():
+    # a crack (strong line) beats a faint wire that hysteresis drops: the loss's way out must be
+    # "reveal the wire" (a lower high threshold), not "fewer edges everywhere" (a higher one)
+    assert _high_threshold_gradient(*_crack_and_faint_wire(45)) > 0
+
+
+def test_the_training_width_feels_a_wire_far_below_the_threshold():
+    # contrast 20: the wire's gradient magnitude is about a quarter of the high threshold (100);
+    # the op's own width (5 % of it) no longer feels it, the training width (50 %) does
+    images, truth = _crack_and_faint_wire(20)
+    narrow = _high_threshold_gradient(images, truth)
+    wide = _high_threshold_gradient(images, truth, learn.DEFAULT_CANNY_WIDTH)
+    assert wide > 0.1 and abs(narrow) < 1e-4  # measured: 0.30 against 2.7e-5
+    with pytest.raises(ValueError, match="--canny-width"):
+        learn.train(".", ".", out="x.json", canny_width=0.0)
 
 
 def test_exposure_scales_rounds_and_clips():

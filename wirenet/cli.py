@@ -139,6 +139,9 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--augment", choices=("none", "exposure"), default="none",
                        help="exposure: train on images also shown 1/4 to 4 times darker or brighter, and validate "
                             "on a darker or brighter copy of each validation image too (default none)")
+    learn.add_argument("--canny-width", type=_positive_float, default=0.5,
+                       help="the Canny surrogate's sigmoid width while training, a fraction of the high "
+                            "threshold (default 0.5; the forward pass stays exact)")
     learn.add_argument("--epochs", type=_positive_int, default=6,
                        help="passes over --train (random search: candidates); default 6")
     learn.add_argument("--patience", type=_positive_int, default=3,
@@ -289,7 +292,7 @@ def _learn(args, parser) -> int:
         result = train(args.train, args.val, out=args.out, preset=args.preset, view=args.view,
                        frontend=args.frontend, search=args.search, epochs=args.epochs, patience=args.patience,
                        batch_size=args.batch_size, lr_scale=args.lr_scale, seed=args.seed, camera=camera,
-                       augment=args.augment,
+                       augment=args.augment, canny_width=args.canny_width,
                        device=args.device, restart=args.restart, progress=not args.no_progress, plot=args.plot,
                        log=lambda m: print(m, file=sys.stderr))
     except ValueError as exc:

@@ -34,7 +34,9 @@ is wrong or only just right:
 - ``x``: ``log(1 + (dx / tol)^2)`` of the head's soft x against the label (wire images);
 - ``found``: the head's score 20 % above ``min_votes`` on wire images, 20 % below it on the others.
 
-Parameters are updated by Adam with a step size per parameter in its own units (e.g. 8 % of the
+Canny's surrogate is widened while training (``canny_width``, sigmoids half the high threshold
+wide), so that a chain at a fraction of the threshold still feels it. Parameters are updated by
+Adam with a step size per parameter in its own units (e.g. 8 % of the
 start value of a Canny threshold), then projected into the ranges above. The baseline
 (:func:`random_search`, ``--search random``) draws the same parameters at random and is given the
 same budget of pipeline evaluations: ``epochs x training images`` forward passes (the gradient
@@ -108,6 +110,8 @@ _SUPPORT_ROWS = 0.3
 #: ``augment="exposure"`` draws factors up to this much darker or brighter.
 _EXPOSURE_RANGE = 4.0
 AUGMENTS = ("none", "exposure")
+#: The Canny surrogate's width while training (a fraction of the high threshold), see :func:`train`.
+DEFAULT_CANNY_WIDTH = 0.5
 
 
 # ----------------------------------------------------------------------------- modules
@@ -617,7 +621,7 @@ def _fingerprint(**config: Any) -> str:
 def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str | os.PathLike, preset: str = "gch",
           view: str | None = None, frontend: str = "paper", search: str = "gradient", epochs: int = 6,
           patience: int = 3, batch_size: int = 4, lr_scale: float = 1.0, seed: int = 0, cnn_channels: int = 16,
-          augment: str = "none",
+          augment: str = "none", canny_width: float = DEFAULT_CANNY_WIDTH,
           camera: CameraModel | None = None, device: str = "cpu", restart: bool = False, progress: bool = True,
           plot: str | os.PathLike | None = None, log: Callable[[str], None] = print,
           stop_after_epochs: int | None = None) -> dict[str, Any]:
@@ -637,6 +641,11 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         batch_size: images per step.
         lr_scale: factor on every step size.
         seed: data order, CNN initialisation and random draws.
+        canny_width: the width of the Canny surrogate's sigmoids while training, as a fraction of
+            the high threshold (:func:`wirenet.ops.canny.canny`'s ``relative_temperature``; the
+            forward pass stays exact, only the gradient changes). The op's own 0.05 feels a
+            chain only within a few percent of a threshold; a dark frame's wire, at a fifth of
+            it, needs about 0.5 to be felt at all.
         augment: ``"none"``, or ``"exposure"``: each training image of a gradient step is, with
             probability 1/2, shown at an exposure log-uniform between 1/4 and 4 times its own
             (:func:`exposure`), and both searches validate on the validation images plus one
@@ -661,6 +670,9 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         raise ValueError(f"--frontend {frontend!r}: choose one of {', '.join(FRONTENDS)}")
     if search not in SEARCHES:
         raise ValueError(f"--search {search!r}: choose one of {', '.join(SEARCHES)}")
+    if isinstance(canny_width, bool) or not isinstance(canny_width, (int, float)) or not (
+            math.isfinite(canny_width) and canny_width > 0):
+        raise ValueError(f"--canny-width must be a finite positive number, got {canny_width!r}")
     if augment not in AUGMENTS:
         raise ValueError(f"--augment {augment!r}: choose one of {', '.join(AUGMENTS)}")
     if view is not None and view not in paper.VIEWS:
@@ -682,7 +694,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     fingerprint = _fingerprint(train=os.path.realpath(train_dir), val=os.path.realpath(val_dir), preset=preset,
                                views=views, frontend=frontend, search=search, batch_size=batch_size,
                                lr_scale=lr_scale, seed=seed, cnn_channels=cnn_channels, camera=camera,
-                               augment=augment)
+                               augment=augment, canny_width=canny_width)
     state: dict[str, Any] = {"fingerprint": fingerprint, "views": {}}
     if ckpt_path.exists() and not restart:
         state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
@@ -707,6 +719,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         pipeline = build_learnable(preset, v, base, frontend=frontend, device=device, cnn_channels=cnn_channels,
                                    seed=seed)
         _freeze_fixed(pipeline)
+        if isinstance(pipeline.front_end, PaperFrontEnd):
+            pipeline.front_end.canny.relative_temperature = float(canny_width)
         hand_set = get_values(pipeline)
         optimizer = _optimizer(pipeline, lr_scale) if search == "gradient" else None
         vs = state["views"].get(v)
@@ -797,7 +811,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         result["views"][v] = entry
         result["training"][v] = {
             "train": str(train_dir), "val": str(val_dir), "train_images": n_train, "search": search,
-            "augment": augment, "val_images": sum(len(x) for _, x in val_data),
+            "augment": augment, "canny_width": canny_width, "val_images": sum(len(x) for _, x in val_data),
             "best_epoch": best["epoch"], "val_rate": best["val_rate"], "hand_set_val_rate": vs["hand_set_val_rate"],
             "evaluations": vs["evaluations"], "seconds": round(vs.get("seconds", 0.0), 1),
             "history": [{k: h[k] for k in ("epoch", "train_loss", "val_rate", "val_loss")} for h in vs["history"]],
