@@ -55,6 +55,14 @@ def test_ridge_cnn_rejects_a_bad_fraction():
         ridge_cnn(torch.zeros(1, 1, 4, 4), RidgeNet(channels=2), keep_fraction=0.0)
 
 
+def test_a_saturated_net_still_gives_a_sparse_map():
+    # every logit far above 0: the sigmoid is 255 everywhere, the logits still order the pixels
+    images, _ = _batch([20, None])
+    out = ridge_cnn(images, RidgeNet(channels=4, seed=2, bias=40.0), keep_fraction=0.05)
+    assert float(out.detach().max()) == 255.0
+    assert 0 < float((out > 0).float().mean()) <= 0.05 + 1e-6
+
+
 def test_a_pixel_left_out_of_the_map_still_gets_a_gradient():
     net = RidgeNet(channels=2, seed=0)
     images, _ = _batch([20])

@@ -61,15 +61,19 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
         raise ValueError(f"keep_fraction must be in (0, 1], got {keep_fraction!r}")
     # centred and scaled so that the first layer's weights work at any brightness
     x = images.to(torch.float32) / 127.5 - 1.0
-    y = 255.0 * torch.sigmoid(net(x))
+    logits = net(x)
+    y = 255.0 * torch.sigmoid(logits)
     if keep_fraction >= 1:
         return y
     with torch.no_grad():
-        padded = F.pad(y, (1, 1, 0, 0), mode="replicate")
-        keep = (y >= padded[..., :-2]) & (y >= padded[..., 2:])
+        # chosen on the logits, not on y: a saturated sigmoid makes whole regions exactly 255, every
+        # pixel of them a "maximum" at the quantile, and the map dense (measured: 47-93 % of the
+        # pixels kept after training); a flat run keeps no pixel (strictly above its left neighbour)
+        padded = F.pad(logits, (1, 1, 0, 0), mode="replicate")
+        keep = (logits > padded[..., :-2]) & (logits >= padded[..., 2:])
         # the threshold from every 7th pixel: a quantile of the whole map costs a full sort
-        level = torch.quantile(y.flatten(1)[:, ::7], 1 - keep_fraction, dim=1).view(-1, 1, 1, 1)
-        keep &= y >= level
+        level = torch.quantile(logits.flatten(1)[:, ::7], 1 - keep_fraction, dim=1).view(-1, 1, 1, 1)
+        keep &= logits >= level
     # straight-through selection: a pixel left out still learns what its votes would add (the
     # accumulator's gradient reaches every pixel), so the net can raise a wire it does not yet keep
     return y * keep + (y - y.detach()) * ~keep
