@@ -7,7 +7,7 @@ Renders a twin (``--scale``, ``--per-cell`` images per session and view), then p
 (train on sessions 1, 2, 4 and test on 3; with ``--both-ways`` also train on 3 and test on 1, 2, 4):
 splits the training sessions' images of each cell into training (the first two thirds) and
 validation (the rest), runs ``wirenet learn`` (gradient) and ``wirenet learn --search random``
-(the same number of pipeline evaluations), writes the hand-set values as a params file too, and
+(the same number of pipeline evaluations; both with ``--augment exposure`` unless told otherwise), writes the hand-set values as a params file too, and
 runs each on the test sessions as ``wirenet detect --params`` does (:func:`wirenet.learn.params_engine`). Prints the before/after table
 (validation and test detection rates per view) and the test sessions in the Table IX layout.
 """
