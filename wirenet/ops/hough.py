@@ -176,21 +176,25 @@ class _WeightedVotes(torch.autograd.Function):
         grid = ctx.grid
         batch, height, width = ctx.shape
         device = grad_acc.device
-        xf = torch.arange(width, device=device, dtype=torch.float32)[None, :]
-        yf = torch.arange(height, device=device, dtype=torch.float32)[:, None]
-        grad_map = torch.zeros(batch, height * width, dtype=grad_acc.dtype, device=device)
+        xf = torch.arange(width, device=device, dtype=torch.float32)
+        yf = torch.arange(height, device=device, dtype=torch.float32)
+        grad_map = torch.zeros(batch, height, width, dtype=grad_acc.dtype, device=device)
         for t in range(grid.thetas.numel()):  # one angle at a time bounds the memory at (B, H, W)
-            # the forward pass's float32 operations, so each pixel reads the bins it voted into
-            r_float = (xf * grid.tab_cos[t] + yf * grid.tab_sin[t]).flatten()
+            # the forward pass's float32 operations (two rounded products, one rounded sum; a
+            # product rounds the same in a row vector as in the full grid), so each pixel reads
+            # the bins it voted into
+            r_float = yf[:, None] * grid.tab_sin[t] + xf[None, :] * grid.tab_cos[t]
             row = grad_acc[:, t]
             if ctx.soft_rho:
                 low = torch.floor(r_float)
                 frac = (r_float - low).to(grad_acc.dtype)
-                idx = low.long() + grid.rho_offset
-                grad_map += row[:, idx] * (1 - frac) + row[:, idx + 1] * frac
+                idx = low.long().add_(grid.rho_offset).flatten()
+                below = row[:, idx].view(batch, height, width)
+                above = row[:, 1:][:, idx].view(batch, height, width)  # bin idx + 1
+                grad_map += below + (above - below) * frac
             else:
-                grad_map += row[:, torch.round(r_float).long() + grid.rho_offset]
-        return grad_map.view(batch, height, width).to(ctx.map_dtype), None, None, None
+                grad_map += row[:, torch.round(r_float).long().add_(grid.rho_offset).flatten()].view(batch, height, width)
+        return grad_map.to(ctx.map_dtype), None, None, None
 
 
 def _accumulate(b: torch.Tensor, y: torch.Tensor, x: torch.Tensor, values: torch.Tensor | None, batch: int,
