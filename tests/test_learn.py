@@ -296,3 +296,15 @@ def test_exposure_augmentation_validates_on_a_copy_at_another_exposure(tmp_path,
     with pytest.raises(ValueError, match="another configuration"):
         learn.train(train_dir, train_dir, out=tmp_path / "a.json", search=search, epochs=2, progress=False,
                     log=lambda m: None, plot=None)
+
+
+def test_a_label_outside_the_crop_keeps_the_gradients_finite():
+    # no accumulator cell lies within 3 px of x = 5000: the true line's soft maximum is over nothing
+    pipe = learn.build_learnable("gch", "RtoR", _camera())
+    learn._freeze_fixed(pipe)
+    images, _ = _batch([20, 41])
+    loss = _loss(pipe, images, torch.tensor([20.0, 5000.0], dtype=torch.float64))
+    loss.backward()
+    assert math.isfinite(float(loss.detach()))
+    grads = [p.grad for p in pipe.parameters() if p.grad is not None]
+    assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
