@@ -1,13 +1,14 @@
 """Train the small CNN front-end on sessions 1, 2, 4 of a twin and test it on session 3, beside the classical default.
 
     python examples/train_cnn_frontend.py                            # RtoR, scale 0.25: a few minutes
-    python examples/train_cnn_frontend.py --views LtoL LtoR RtoL RtoR --epochs 6 --dir runs/cnn
+    python examples/train_cnn_frontend.py --views LtoL LtoR RtoL RtoR --dir runs/cnn   # about 15 minutes
 
 Renders a twin, splits sessions 1, 2, 4 into training and validation images (two thirds / one
 third of each cell), trains ``wirenet learn --frontend cnn`` (the weights go next to the params
 file, as ``cnn.VIEW.cnn.pt``), and runs it and the classical default (the ``--preset`` front-end
-with its hand-set values, the same accumulator and head) on session 3. Prints the detection rate
-and error of both in the Table IX layout and a before/after table.
+with its hand-set values, the same accumulator and head) on session 3, beside wirenet's own
+detector (untrained) for scale. Prints the detection rate and error of each in the Table IX
+layout and a before/after table.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ def run(args: argparse.Namespace, root: Path) -> None:
     out = root / "cnn.json"
     start = time.perf_counter()
     code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--frontend", "cnn",
-                    "--preset", args.preset, "--out", str(out), "--epochs", str(args.epochs),
+                    "--preset", args.preset, "--out", str(out), "--epochs", str(args.epochs), "--patience", str(args.patience),
                     "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--no-progress"])
     if code:
         raise SystemExit(code)
@@ -55,6 +56,13 @@ def run(args: argparse.Namespace, root: Path) -> None:
         rows = detect_rows(test_dir, params_file)
         timing[kind] = (time.perf_counter() - start) / len(rows)
         pairs += metrics.match_labels(rows, labels, labels_root=test_dir)
+    # and wirenet's own detector (no training), for scale: `wirenet detect` with its default preset
+    start = time.perf_counter()
+    if wirenet(["detect", str(test_dir), "--out", str(root / "wirenet-test.csv"), "--no-progress"]):
+        raise SystemExit("wirenet detect failed")
+    rows = metrics.load_results(root / "wirenet-test.csv")
+    timing["wirenet"] = (time.perf_counter() - start) / len(rows)
+    pairs += metrics.match_labels(rows, labels, labels_root=test_dir)
     cells = metrics.score_cells(pairs)
     print(f"\n### session 3 (trained on 1, 2, 4; scale {args.scale:g}, {args.per_cell} images per cell, "
           f"{n_train} for training)\n")
@@ -63,14 +71,15 @@ def run(args: argparse.Namespace, root: Path) -> None:
     print("| view | front-end | val rate % | test rate % | median err px | s/img (decode+detect) |")
     print("|---|---|---|---|---|---|")
     for view in args.views:
-        for kind, name in (("classical", f"{args.preset}-hand"), ("cnn", "cnn")):
+        for kind, name in (("classical", f"{args.preset}-hand"), ("cnn", "cnn"), ("wirenet", "wirenet")):
             c = [c for c in cells if c.view == view and c.method == name]
-            val = info[view]["hand_set_val_rate"] if kind == "classical" else info[view]["val_rate"]
+            val = {"classical": f"{info[view]['hand_set_val_rate']:.1f}", "cnn": f"{info[view]['val_rate']:.1f}",
+                   "wirenet": "–"}[kind]
             rate = 100 * sum(x.right for x in c) / max(1, sum(x.images for x in c))
             errors = [e for x in c for e in x.errors_px]
             median = f"{statistics.median(errors):.2f}" if errors else "–"
-            label = f"{args.preset} (hand-set)" if kind == "classical" else "cnn"
-            print(f"| {view} | {label} | {val:.1f} | {rate:.1f} | {median} | {timing[kind]:.2f} |")
+            label = {"classical": f"{args.preset} (hand-set)", "cnn": "cnn", "wirenet": "wirenet (default, untrained)"}[kind]
+            print(f"| {view} | {label} | {val} | {rate:.1f} | {median} | {timing[kind]:.2f} |")
 
 
 if __name__ == "__main__":
@@ -82,7 +91,9 @@ if __name__ == "__main__":
     parser.add_argument("--preset", default="gch", choices=paper.METHODS,
                         help="the classical front-end to compare with, and the head's starting values")
     parser.add_argument("--views", nargs="+", default=["RtoR"], choices=paper.VIEWS)
-    parser.add_argument("--epochs", type=int, default=5)
+    parser.add_argument("--epochs", type=int, default=16)
+    parser.add_argument("--patience", type=int, default=6,
+                        help="epochs without a better validation rate or loss before stopping (the network starts slowly)")
     parser.add_argument("--batch-size", type=int, default=2)
     args = parser.parse_args()
     torch.set_num_threads(1)

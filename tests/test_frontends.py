@@ -14,6 +14,8 @@ from wirenet.frontends import (
     load_frontend,
     ridge_cnn,
     save_frontend,
+    sparse_ridges,
+    wire_ridge_loss,
 )
 
 W, H = 64, 48
@@ -41,7 +43,7 @@ def _batch(xs):
 
 def test_weights_count_and_map_shape_and_range():
     net = RidgeNet(channels=16)
-    assert sum(p.numel() for p in net.parameters()) == 9 * 16 * 16 + 36 * 16 + 1
+    assert sum(p.numel() for p in net.parameters()) == 9 * 16 * 16 + 44 * 16 + 1 == 3009
     images, _ = _batch([20, None])
     out = CNNFrontEnd(_camera(), net=net)(images)
     assert out.shape == images.shape and out.dtype == torch.float32
@@ -74,23 +76,28 @@ def test_a_pixel_left_out_of_the_map_still_gets_a_gradient():
     assert all(bool(p.grad.abs().sum() > 0) for p in net.parameters())
 
 
-def test_the_cnn_plugs_into_the_pipeline_and_learns():
-    pipe = learn.build_learnable("gch", "RtoR", _camera(), frontend="cnn", cnn_channels=4, seed=1)
+@pytest.mark.parametrize("seed", [0, 1])
+def test_the_detection_loss_reaches_the_cnn_through_the_accumulator_and_points_downhill(seed):
+    # the end-to-end path (train's end_to_end > 0): a loss on the head's x and votes, back through
+    # the accumulator and the sparse selection to the weights
+    pipe = learn.build_learnable("gch", "RtoR", _camera(), frontend="cnn", cnn_channels=4, seed=seed)
     learn._freeze_fixed(pipe)
     images, truth = _batch([20, 41, None, 30])
-    optimizer = learn._optimizer(pipe, 0.05)  # one small step: the sparse selection stays put
+    net = pipe.front_end.net
 
     def loss():
         out, acc, grid, frame = learn.forward_parts(pipe, images)
         return learn.detection_loss(out, acc, grid, frame, truth, pipe.head.min_votes_at(frame.width))[0]
 
     before = loss()
-    optimizer.zero_grad()
-    before.backward()
-    assert all(p.grad is not None and bool(p.grad.abs().sum() > 0) for p in pipe.front_end.net.parameters())
-    optimizer.step()
-    learn.project_(pipe)
+    grads = torch.autograd.grad(before, list(net.parameters()))
+    assert all(bool(torch.isfinite(g).all()) and bool(g.abs().sum() > 0) for g in grads)
+    norm = torch.sqrt(sum((g * g).sum() for g in grads))
     with torch.no_grad():
+        # a step short enough that the top-5 % selection stays put (the loss is piecewise smooth;
+        # measured: 1e-4 already moves it for some seeds, and Adam's first step is far longer)
+        for p, g in zip(net.parameters(), grads):
+            p.sub_(1e-5 * g / norm)
         assert float(loss()) < float(before.detach())
 
 
@@ -136,3 +143,83 @@ def test_a_cnn_params_file_runs_through_the_detect_engine(tmp_path):
     del params["views"]["RtoR"]["cnn_weights"]
     with pytest.raises(ValueError, match="views.RtoR.cnn_weights"):
         learn.save_params(tmp_path / "q.json", params)
+
+
+# ----------------------------------------------------------------------------- the dense ridge term
+
+
+def _line_logits(x, tilt, *, value=4.0, shape=(H, W)):
+    """Logits ``value`` on the pixels nearest the line ``u = x + tilt (v - (H - 1) / 2)``, ``-value`` elsewhere."""
+    height, width = shape
+    logits = torch.full((1, 1, height, width), -value, dtype=torch.float64)
+    for v in range(height):
+        u = round(x + tilt * (v - (height - 1) / 2))
+        if 0 <= u < width:
+            logits[0, 0, v, u] = value
+    return logits
+
+
+def test_ridge_loss_is_lowest_for_the_labelled_tilted_line():
+    x, tilt = torch.tensor([30.3], dtype=torch.float64), torch.tensor([0.2], dtype=torch.float64)
+    right = float(wire_ridge_loss(_line_logits(30.3, 0.2), x, tilt))
+    untilted = float(wire_ridge_loss(_line_logits(30.3, 0.0), x, tilt))  # right at the middle row only
+    shifted = float(wire_ridge_loss(_line_logits(36.3, 0.2), x, tilt))
+    assert right < 0.05 < untilted < shifted
+
+
+def test_ridge_loss_gradient_raises_the_wire_and_lowers_the_rest():
+    logits = torch.zeros(2, 1, H, W, dtype=torch.float64, requires_grad=True)
+    x = torch.tensor([20.0, math.nan], dtype=torch.float64)
+    tilt = torch.tensor([0.1, math.nan], dtype=torch.float64)  # an image without a wire needs no tilt
+    wire_ridge_loss(logits, x, tilt).backward()
+    g = logits.grad[:, 0]
+    v = 5
+    u = round(20.0 + 0.1 * (v - (H - 1) / 2))
+    assert float(g[0, v, u]) < 0 < float(g[0, v, u + 5])
+    assert float(g[0, v, u + 1]) == 0.0  # within the guard band: neither wire nor background
+    assert bool((g[1] > 0).all())  # no wire: every pixel is background
+
+
+def test_ridge_loss_gradcheck_float64():
+    logits = torch.randn(2, 1, 6, 9, dtype=torch.float64, requires_grad=True)
+    x = torch.tensor([3.4, math.nan], dtype=torch.float64)
+    tilt = torch.tensor([-0.3, 0.0], dtype=torch.float64)
+    assert torch.autograd.gradcheck(lambda z: wire_ridge_loss(z, x, tilt, roi=(1, 1, 7, 5)), (logits,))
+
+
+def test_ridge_loss_leaves_out_wire_images_of_unknown_tilt():
+    logits = torch.randn(2, 1, 6, 9, dtype=torch.float64, requires_grad=True)
+    x = torch.tensor([3.0, 5.0], dtype=torch.float64)
+    both = wire_ridge_loss(logits, x, torch.tensor([math.nan, 0.0], dtype=torch.float64))
+    second = wire_ridge_loss(logits[1:], x[1:], torch.tensor([0.0], dtype=torch.float64))
+    assert float(both) == pytest.approx(float(second))
+    none = wire_ridge_loss(logits, x, torch.full((2,), math.nan, dtype=torch.float64))
+    none.backward()
+    assert float(none) == 0.0 and logits.grad is not None and float(logits.grad.abs().sum()) == 0.0
+    with pytest.raises(ValueError, match="x and tilt must be"):
+        wire_ridge_loss(logits, x[:1], x[:1])
+
+
+def test_the_sparse_map_never_keeps_a_border_column():
+    # a map rising towards both borders: with a replicated pad the border columns looked like ridges
+    logits = (torch.arange(W, dtype=torch.float32) - (W - 1) / 2).abs().expand(1, 1, H, W).contiguous()
+    out = sparse_ridges(logits, keep_fraction=0.5)
+    assert float(out[..., [0, -1]].abs().max()) == 0.0
+
+
+def test_one_step_on_the_ridge_term_lowers_it_on_a_fixed_batch():
+    pipe = learn.build_learnable("gch", "RtoR", _camera(), frontend="cnn", cnn_channels=4, seed=1)
+    learn._freeze_fixed(pipe)
+    images, truth = _batch([20, 41, None, 30])
+    tilt = torch.zeros(4, dtype=torch.float64)
+    optimizer = learn._optimizer(pipe, 1.0)
+
+    def loss():
+        return wire_ridge_loss(pipe.front_end.logits(images), truth, tilt)
+
+    before = loss()
+    optimizer.zero_grad()
+    before.backward()
+    optimizer.step()
+    with torch.no_grad():
+        assert float(loss()) < float(before.detach())

@@ -29,16 +29,16 @@ def _frame(x: int | None, seed: int) -> np.ndarray:
     return image.astype(np.uint8)
 
 
-def _labelled(folder, xs, *, view="RtoR"):
-    """A labelled folder: VIEW/NNN.png and labels.csv (blank x: no wire)."""
+def _labelled(folder, xs, *, view="RtoR", tilt=False):
+    """A labelled folder: VIEW/NNN.png and labels.csv (blank x: no wire; ``tilt``: a tilt column of 0)."""
     (folder / view).mkdir(parents=True, exist_ok=True)
     rows = []
     for k, x in enumerate(xs):
         name = f"{view}/{k:03d}.png"
         cv2.imwrite(str(folder / name), _frame(x, k))
-        rows.append({"file": name, "x": "" if x is None else f"{x:.1f}"})
+        rows.append({"file": name, "x": "" if x is None else f"{x:.1f}", **({"tilt": "0"} if tilt else {})})
     with open(folder / "labels.csv", "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=["file", "x"])
+        writer = csv.DictWriter(handle, fieldnames=["file", "x"] + (["tilt"] if tilt else []))
         writer.writeheader()
         writer.writerows(rows)
     return folder
@@ -308,3 +308,33 @@ def test_a_label_outside_the_crop_keeps_the_gradients_finite():
     assert math.isfinite(float(loss.detach()))
     grads = [p.grad for p in pipe.parameters() if p.grad is not None]
     assert grads and all(bool(torch.isfinite(g).all()) for g in grads)
+
+
+def test_the_cnn_learns_from_its_dense_term_and_the_head_from_the_detection_loss(tmp_path):
+    train_dir = _labelled(tmp_path / "train", [20, 33, None, 41], tilt=True)
+    assert [s.tilt for s in learn.load_labelled(train_dir)] == [0.0] * 4
+    options = {"frontend": "cnn", "epochs": 1, "batch_size": 2, "cnn_channels": 2, "progress": False,
+               "log": lambda m: None, "plot": None}
+    start = learn.build_learnable("gch", "RtoR", _camera(), frontend="cnn", cnn_channels=2, seed=0)
+    start_weights = {k: v.clone() for k, v in start.front_end.net.state_dict().items()}
+
+    def trained(name, **extra):
+        result = learn.train(train_dir, train_dir, out=tmp_path / f"{name}.json", camera=_camera(), **options, **extra)
+        # the last epoch's weights (the checkpoint's), not the best epoch's (which may be the start)
+        model = torch.load(tmp_path / f"{name}.json.ckpt.pt", weights_only=True)["views"]["RtoR"]["model"]
+        moved = any(not torch.equal(model[f"front_end.net.{k}"], start_weights[k]) for k in start_weights)
+        assert not torch.equal(model["head.log_min_votes"], start.head.log_min_votes.detach())
+        return result, moved
+
+    # no dense term and no gradient through the accumulator: the network is left as it was, the head learns
+    frozen, moved = trained("frozen", ridge_weight=0.0, end_to_end=0.0)
+    assert not moved
+    history = frozen["training"]["RtoR"]["history"]
+    assert frozen["training"]["RtoR"]["ridge_weight"] == 0.0 and len(history) == 2
+    taught, moved = trained("taught")  # the defaults: the dense term, weight 1
+    assert moved
+    _, moved = trained("end-to-end", ridge_weight=0.0, end_to_end=1.0)
+    assert moved
+    for name, value in (("ridge_weight", -1.0), ("end_to_end", math.nan)):
+        with pytest.raises(ValueError, match=f"--{name.replace('_', '-')} must be"):
+            learn.train(train_dir, train_dir, out=tmp_path / "bad.json", **options, **{name: value})

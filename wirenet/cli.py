@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import math
 import os
 import sys
 import tempfile
@@ -23,6 +24,13 @@ def _positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return value
+
+
+def _non_negative_float(text: str) -> float:
+    value = float(text)
+    if not (value >= 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
     return value
 
 
@@ -142,6 +150,12 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--canny-width", type=_positive_float, default=0.5,
                        help="the Canny surrogate's sigmoid width while training, a fraction of the high "
                             "threshold (default 0.5; the forward pass stays exact)")
+    learn.add_argument("--ridge-weight", type=_non_negative_float, default=1.0,
+                       help="--frontend cnn: weight of the dense term that tells the network the labelled "
+                            "line's pixels (needs the labels' tilt column, as a twin's has; default 1, 0: off)")
+    learn.add_argument("--end-to-end", type=_non_negative_float, default=0.0,
+                       help="--frontend cnn: factor on the detection loss's gradient into the network through "
+                            "the accumulator (default 0: the dense term trains it; the band and head always learn)")
     learn.add_argument("--epochs", type=_positive_int, default=6,
                        help="passes over --train (random search: candidates); default 6")
     learn.add_argument("--patience", type=_positive_int, default=3,
@@ -292,7 +306,8 @@ def _learn(args, parser) -> int:
         result = train(args.train, args.val, out=args.out, preset=args.preset, view=args.view,
                        frontend=args.frontend, search=args.search, epochs=args.epochs, patience=args.patience,
                        batch_size=args.batch_size, lr_scale=args.lr_scale, seed=args.seed, camera=camera,
-                       augment=args.augment, canny_width=args.canny_width,
+                       augment=args.augment, canny_width=args.canny_width, ridge_weight=args.ridge_weight,
+                       end_to_end=args.end_to_end,
                        device=args.device, restart=args.restart, progress=not args.no_progress, plot=args.plot,
                        log=lambda m: print(m, file=sys.stderr))
     except ValueError as exc:

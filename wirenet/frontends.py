@@ -14,7 +14,7 @@ Example:
     >>> front(torch.randint(0, 256, (2, 1, 30, 40), dtype=torch.uint8)).shape
     torch.Size([2, 1, 30, 40])
     >>> sum(p.numel() for p in front.net.parameters())
-    289
+    321
 """
 
 from __future__ import annotations
@@ -29,10 +29,74 @@ from torch import nn
 from wirenet.camera import CameraModel
 from wirenet.ops.undistort import Undistort
 
-__all__ = ["FRONTEND_FORMAT", "CNNFrontEnd", "RidgeNet", "load_frontend", "ridge_cnn", "save_frontend"]
+__all__ = ["FRONTEND_FORMAT", "CNNFrontEnd", "RidgeNet", "load_frontend", "ridge_cnn", "ridge_logits", "save_frontend",
+           "sparse_ridges", "wire_ridge_loss"]
 
 #: The ``format`` entry of a saved front-end file.
-FRONTEND_FORMAT = "wirenet-cnn-frontend/1"
+FRONTEND_FORMAT = "wirenet-cnn-frontend/2"  # /2: noise-normalised input, the column layer
+
+
+def noise_normalise(images: torch.Tensor) -> torch.Tensor:
+    """Each image minus its mean, in units of its own pixel noise: what :func:`ridge_logits` feeds the network.
+
+    Args:
+        images: ``(B, 1, H, W)`` on the 0-255 scale (uint8 or float).
+
+    Returns:
+        ``(B, 1, H, W)`` float32, ``(image - mean) / (4 s)`` with ``s`` the robust spread (1.4826
+        MAD) of the image's horizontal second differences, ``sqrt(6)`` times the pixel noise for
+        white noise, taken from every 4th row; at least 0.25 grey levels (a flat image).
+
+    Notes:
+        A dark session is the same scene with fewer grey levels: its wire is a few levels against
+        noise of one or two. Scaled to 0-255 alone, the network would see a bright session's wire
+        and a dark session's as different signals (measured on a 1000 x 750 twin, RtoL, 200 steps of
+        the dense term: 1 of 6 validation wires localised with a fixed scale, 4 with this one).
+        In noise units they are the same, and a ridge of a given signal-to-noise ratio gets
+        the same answer in any light.
+
+    Example:
+        >>> x = noise_normalise(torch.randint(0, 256, (2, 1, 16, 16), dtype=torch.uint8))
+        >>> x.shape, x.dtype
+        (torch.Size([2, 1, 16, 16]), torch.float32)
+    """
+    x = images.to(torch.float32)
+    sample = x[:, 0, ::4]
+    d2 = (sample[..., 2:] - 2 * sample[..., 1:-1] + sample[..., :-2]).flatten(1)
+    median = d2.median(dim=1, keepdim=True).values
+    spread = 1.4826 * (d2 - median).abs().median(dim=1).values.clamp(min=0.25)
+    mean = x.flatten(1).mean(dim=1)
+    return (x - mean.view(-1, 1, 1, 1)) / (4.0 * spread.view(-1, 1, 1, 1))
+
+
+def ridge_logits(images: torch.Tensor, net: nn.Module) -> torch.Tensor:
+    """``net``'s ``(B, 1, H, W)`` logits for 8-bit-scale images (uint8 or float on 0-255), in noise units (:func:`noise_normalise`)."""
+    return net(noise_normalise(images))
+
+
+def sparse_ridges(logits: torch.Tensor, *, keep_fraction: float = 0.05) -> torch.Tensor:
+    """Map ``(B, 1, H, W)`` logits to a sparse 0-255 ridge map (see :func:`ridge_cnn`)."""
+    if not 0 < keep_fraction <= 1:
+        raise ValueError(f"keep_fraction must be in (0, 1], got {keep_fraction!r}")
+    y = 255.0 * torch.sigmoid(logits)
+    if keep_fraction >= 1:
+        return y
+    with torch.no_grad():
+        # chosen on the logits, not on y: a saturated sigmoid makes whole regions exactly 255, every
+        # pixel of them a "maximum" at the quantile, and the map dense (measured: 47-93 % of the
+        # pixels kept after training); a flat run keeps no pixel (strictly above its left neighbour)
+        padded = F.pad(logits, (1, 1, 0, 0), mode="replicate")
+        keep = (logits > padded[..., :-2]) & (logits >= padded[..., 2:])
+        # a border column has one neighbour only: with the replicated pad, any rise towards the
+        # border made it a "ridge" (measured: the trained net's lines sat at x = W - 1)
+        keep[..., 0] = False
+        keep[..., -1] = False
+        # the threshold from every 7th pixel: a quantile of the whole map costs a full sort
+        level = torch.quantile(logits.flatten(1)[:, ::7], 1 - keep_fraction, dim=1).view(-1, 1, 1, 1)
+        keep &= logits >= level
+    # straight-through selection: a pixel left out still learns what its votes would add (the
+    # accumulator's gradient reaches every pixel), so the net can raise a wire it does not yet keep
+    return y * keep + (y - y.detach()) * ~keep
 
 
 def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.05) -> torch.Tensor:
@@ -59,31 +123,80 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
     """
     if not 0 < keep_fraction <= 1:
         raise ValueError(f"keep_fraction must be in (0, 1], got {keep_fraction!r}")
-    # centred and scaled so that the first layer's weights work at any brightness
-    x = images.to(torch.float32) / 127.5 - 1.0
-    logits = net(x)
-    y = 255.0 * torch.sigmoid(logits)
-    if keep_fraction >= 1:
-        return y
-    with torch.no_grad():
-        # chosen on the logits, not on y: a saturated sigmoid makes whole regions exactly 255, every
-        # pixel of them a "maximum" at the quantile, and the map dense (measured: 47-93 % of the
-        # pixels kept after training); a flat run keeps no pixel (strictly above its left neighbour)
-        padded = F.pad(logits, (1, 1, 0, 0), mode="replicate")
-        keep = (logits > padded[..., :-2]) & (logits >= padded[..., 2:])
-        # the threshold from every 7th pixel: a quantile of the whole map costs a full sort
-        level = torch.quantile(logits.flatten(1)[:, ::7], 1 - keep_fraction, dim=1).view(-1, 1, 1, 1)
-        keep &= logits >= level
-    # straight-through selection: a pixel left out still learns what its votes would add (the
-    # accumulator's gradient reaches every pixel), so the net can raise a wire it does not yet keep
-    return y * keep + (y - y.detach()) * ~keep
+    return sparse_ridges(ridge_logits(images, net), keep_fraction=keep_fraction)
+
+
+def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *,
+                    roi: tuple[int, int, int, int] | None = None, guard_px: float = 2.0) -> torch.Tensor:
+    """Dense supervision of a ridge map by the labelled wire line: balanced binary cross-entropy.
+
+    Args:
+        logits: ``(B, 1, H, W)`` ridge logits in the undistorted frame (:meth:`CNNFrontEnd.logits`).
+        x: ``(B,)`` the wire's x at the middle row (``nan``: no wire in the image).
+        tilt: ``(B,)`` its slope dx/dy (``nan``: unknown; such wire images add nothing).
+        roi: ``(x0, y0, w, h)``, the region the accumulator sees (``None``: the whole map).
+        guard_px: pixels between 0.5 and this far from the line count neither way.
+
+    Returns:
+        0-d tensor, the mean over the images that have a term: on a wire image the mean BCE of its
+        wire pixels (within half a pixel of the line ``u = x + tilt (v - (H - 1) / 2)``, one or two
+        per row) plus that of its background (farther than ``guard_px``); on an image without a
+        wire, that of its background alone. ``0`` (with a gradient) when no image has a term.
+
+    Notes:
+        The detection loss reaches the network only through the accumulator's few winning lines,
+        which is a weak and noisy signal at the start (measured: 72 Adam steps left it flat and
+        the net at 0 % found). A twin knows the wire's line in every row, so the network can be
+        told directly which pixels are wire; the two means weigh the one wire pixel of a row as
+        much as its thousand others.
+
+    Example:
+        >>> logits = torch.zeros(1, 1, 6, 8, requires_grad=True)
+        >>> loss = wire_ridge_loss(logits, torch.tensor([3.0]), torch.tensor([0.0]))
+        >>> loss.backward(); bool(logits.grad[0, 0, 0, 3] < 0), bool(logits.grad[0, 0, 0, 7] > 0)
+        (True, True)
+    """
+    if logits.dim() != 4 or logits.shape[1] != 1:
+        raise ValueError(f"logits must be (B, 1, H, W), got {tuple(logits.shape)}")
+    b, _, height, width = logits.shape
+    if x.shape != (b,) or tilt.shape != (b,):
+        raise ValueError(f"x and tilt must be ({b},) for {b} images, got {tuple(x.shape)} and {tuple(tilt.shape)}")
+    x0, y0, w, h = roi if roi is not None else (0, 0, width, height)
+    if not logits.is_floating_point():
+        raise TypeError(f"logits must be a floating-point tensor, got {logits.dtype}")
+    z = logits[:, 0, y0:y0 + h, x0:x0 + w]
+    x = x.to(device=z.device, dtype=torch.float64)
+    tilt = tilt.to(device=z.device, dtype=torch.float64)
+    wire = ~torch.isnan(x)
+    rows = torch.arange(y0, y0 + h, device=z.device, dtype=torch.float64) - (height - 1) / 2
+    line = torch.nan_to_num(x)[:, None] + torch.nan_to_num(tilt)[:, None] * rows[None]  # (B, h)
+    cols = torch.arange(x0, x0 + w, device=z.device, dtype=torch.float64)
+    distance = (cols[None, None] - line[..., None]).abs()  # (B, h, w)
+    positive = (distance <= 0.5) & wire[:, None, None]
+    negative = (distance > guard_px) | ~wire[:, None, None]
+    pos_loss = F.softplus(-z)  # -log sigmoid(z)
+    neg_loss = F.softplus(z)   # -log (1 - sigmoid(z))
+
+    def mean_over(values: torch.Tensor, where: torch.Tensor) -> torch.Tensor:
+        count = where.flatten(1).sum(1)
+        return (values * where).flatten(1).sum(1) / count.clamp(min=1), count > 0
+
+    pos, has_pos = mean_over(pos_loss, positive)
+    neg, has_neg = mean_over(neg_loss, negative)
+    usable = has_neg & (has_pos | ~wire) & ~(wire & torch.isnan(tilt))
+    per_image = torch.where(has_pos, pos, torch.zeros_like(pos)) + neg
+    if not bool(usable.any()):
+        return logits.sum() * 0.0
+    return per_image[usable].mean()
 
 
 class RidgeNet(nn.Module):
-    """Three ``padding="same"`` convolutions with ReLUs: ``1 -> C (5x5) -> C (3x3) -> 1 (3x3)`` logits.
+    """Convolutions with ReLUs: ``1 -> C (5x5) -> C (3x3) -> C (vertical, per channel) -> 1 (3x3)`` logits.
 
-    ``9 C^2 + 36 C + 1`` weights (2,881 for ``C = 16``); a 9-pixel receptive field, enough to tell
-    a one-pixel ridge from a step edge and to average a few rows along the wire.
+    ``9 C^2 + 44 C + 1`` weights (3,009 for ``C = 16``). The first two layers see 7 x 7 pixels,
+    enough to tell a one-pixel ridge from a step edge; the third averages each channel along the
+    column, 7 taps 4 rows apart (25 rows), because the wire is plumb and its answer adds up down
+    the frame while noise does not (the averaging the classical detector does in row blocks).
 
     Args:
         channels: the hidden width ``C``.
@@ -102,6 +215,8 @@ class RidgeNet(nn.Module):
         self.channels = channels
         self.conv1 = nn.Conv2d(1, channels, 5, padding=2, padding_mode="replicate")
         self.conv2 = nn.Conv2d(channels, channels, 3, padding=1, padding_mode="replicate")
+        self.column = nn.Conv2d(channels, channels, (7, 1), padding=(12, 0), dilation=(4, 1), groups=channels,
+                                padding_mode="replicate")
         self.conv3 = nn.Conv2d(channels, 1, 3, padding=1, padding_mode="replicate")
         generator = torch.Generator().manual_seed(int(seed))
         with torch.no_grad():
@@ -114,13 +229,15 @@ class RidgeNet(nn.Module):
             self.conv1.weight[0, 0, :, 1:4] = ridge
             self.conv1.weight[1, 0].zero_()
             self.conv1.weight[1, 0, :, 1:4] = -ridge
+            self.column.weight.fill_(1.0 / 7.0)  # starts as a plain average down the column
+            self.column.bias.zero_()
             self.conv3.weight.mul_(0.1)
             self.conv3.bias.fill_(float(bias))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         x = F.relu(self.conv1(x))
         x = F.relu(self.conv2(x))
-        return self.conv3(x)
+        return self.conv3(self.column(x))
 
     def extra_repr(self) -> str:
         return f"channels={self.channels}"
@@ -148,10 +265,14 @@ class CNNFrontEnd(nn.Module):
         self.undistort = Undistort(camera)
         self.net = net if net is not None else RidgeNet(channels=channels, seed=seed)
 
-    def forward(self, images: torch.Tensor) -> torch.Tensor:
+    def logits(self, images: torch.Tensor) -> torch.Tensor:
+        """The network's ``(B, 1, H, W)`` logits on the undistorted images (what :func:`wire_ridge_loss` reads)."""
         with torch.no_grad():  # nothing before the network learns; the exact remap needs no graph
             x = self.undistort(images)
-        return ridge_cnn(x, self.net, keep_fraction=self.keep_fraction)
+        return ridge_logits(x, self.net)
+
+    def forward(self, images: torch.Tensor) -> torch.Tensor:
+        return sparse_ridges(self.logits(images), keep_fraction=self.keep_fraction)
 
     def extra_repr(self) -> str:
         return f"camera={self.camera.name or '(unnamed)'}"

@@ -43,6 +43,14 @@ same budget of pipeline evaluations: ``epochs x training images`` forward passes
 run's backward passes come on top of its budget). Both pick, among their epochs or draws, the
 parameters with the best validation detection rate (ties: the lower validation loss).
 
+A CNN front-end (``frontend="cnn"``) learns differently: its weights are taught by a dense term,
+:func:`wirenet.frontends.wire_ridge_loss` (the labelled line's pixels in every row against the
+rest, from the labels' ``tilt`` column, weight ``ridge_weight``), while the detection loss trains
+the accumulator's band and the head. The detection loss reaches the network only through the
+accumulator's few winning lines: measured on a 1000 x 750 twin, that gradient alone (or with the
+dense term at weight 1 or 30) left the network at 0 % found and its training loss rising, so its
+share is ``end_to_end`` (default 0).
+
 A params file is JSON::
 
     {"format": "wirenet-params/1", "name": "gch-learned", "preset": "gch", "frontend": "paper",
@@ -79,6 +87,7 @@ from wirenet import paper, reference
 from wirenet.camera import CameraModel
 from wirenet.data import infer_view, read_gray
 from wirenet.detection import Detection
+from wirenet.frontends import CNNFrontEnd, sparse_ridges, wire_ridge_loss
 from wirenet.heads import Frame, SoftDetections, soft_argmax
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.segments import vertical_band
@@ -307,11 +316,12 @@ def project_(pipeline: Pipeline) -> Pipeline:
 
 @dataclass(frozen=True)
 class Sample:
-    """One labelled image: its file, the label's x (``None``: no wire), its view."""
+    """One labelled image: its file, the label's x (``None``: no wire), its view, the wire's tilt if known."""
 
     path: Path
     x: float | None
     view: str
+    tilt: float | None = None
 
 
 def load_labelled(folder: str | os.PathLike, *, view: str | None = None) -> list[Sample]:
@@ -339,7 +349,7 @@ def load_labelled(folder: str | os.PathLike, *, view: str | None = None) -> list
             raise ValueError(f"{labels_file}: {label.file}: no such image file")
         sample_view = label.view if label.view in paper.VIEWS else (infer_view(path) or DEFAULT_VIEW)
         if view is None or sample_view == view:
-            samples.append(Sample(path, label.x, sample_view))
+            samples.append(Sample(path, label.x, sample_view, label.tilt))
     if not samples:
         raise ValueError(f"{labels_file}: no labelled images" + (f" of view {view}" if view else ""))
     return samples
@@ -383,26 +393,31 @@ def split_twin(twin: str | os.PathLike, out: str | os.PathLike, *, sessions: Seq
     return out
 
 
-def _load_images(samples: Sequence[Sample]) -> list[tuple[torch.Tensor, torch.Tensor]]:
-    """Group the samples by image size: per size ``(images (N, 1, H, W) uint8, x (N,) float64, nan = no wire)``."""
-    groups: dict[tuple[int, int], tuple[list, list]] = {}
+def _load_images(samples: Sequence[Sample]) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]]:
+    """Group the samples by image size: per size ``(images (N, 1, H, W) uint8, x (N,), tilt (N,))``.
+
+    ``x`` and ``tilt`` are float64, ``nan`` where the image holds no wire or the tilt is unknown.
+    """
+    groups: dict[tuple[int, int], tuple[list, list, list]] = {}
     for sample in samples:
         image = read_gray(sample.path)
-        images, xs = groups.setdefault(image.shape, ([], []))
+        images, xs, tilts = groups.setdefault(image.shape, ([], [], []))
         images.append(torch.from_numpy(image))
         xs.append(math.nan if sample.x is None else sample.x)
-    return [(torch.stack(images)[:, None], torch.tensor(xs, dtype=torch.float64)) for images, xs in groups.values()]
+        tilts.append(math.nan if sample.tilt is None else sample.tilt)
+    return [(torch.stack(images)[:, None], torch.tensor(xs, dtype=torch.float64), torch.tensor(tilts, dtype=torch.float64))
+            for images, xs, tilts in groups.values()]
 
 
 def _batches(data, batch_size: int, generator: torch.Generator | None):
     """Batches within each size group, in a random order when ``generator`` is given."""
     batches = []
-    for g, (images, xs) in enumerate(data):
+    for g, (_, xs, _) in enumerate(data):
         order = torch.randperm(len(xs), generator=generator) if generator is not None else torch.arange(len(xs))
         batches += [(g, order[i:i + batch_size]) for i in range(0, len(xs), batch_size)]
     if generator is not None:
         batches = [batches[i] for i in torch.randperm(len(batches), generator=generator).tolist()]
-    return [(data[g][0][idx], data[g][1][idx]) for g, idx in batches]
+    return [tuple(t[idx] for t in data[g]) for g, idx in batches]
 
 
 def exposure(images: torch.Tensor, factors: torch.Tensor) -> torch.Tensor:
@@ -431,11 +446,11 @@ def _with_exposures(data, seed: int):
     """``data`` and one copy of each image at another exposure: darker (1/4 to 1/2) or brighter (2 to 4), alternately."""
     generator = torch.Generator().manual_seed(seed)
     out = list(data)
-    for images, xs in data:
+    for images, xs, tilts in data:
         n = len(xs)
         magnitude = (torch.rand(n, generator=generator, dtype=torch.float64) + 1) * math.log(2)
         sign = torch.where(torch.arange(n) % 2 == 0, -1.0, 1.0).to(torch.float64)
-        out.append((exposure(images, (sign * magnitude).exp()), xs))
+        out.append((exposure(images, (sign * magnitude).exp()), xs, tilts))
     return out
 
 
@@ -444,13 +459,32 @@ def _with_exposures(data, seed: int):
 
 def forward_parts(pipeline: Pipeline, images: torch.Tensor):
     """``pipeline(images)`` keeping what the loss needs: ``(detections, accumulator, grid, frame)``."""
+    return _forward(pipeline, images)[:4]
+
+
+def _scale_gradient(x: torch.Tensor, factor: float) -> torch.Tensor:
+    """``x`` in the forward pass; its gradient times ``factor`` in the backward pass."""
+    return x if factor == 1.0 else x * factor + x.detach() * (1.0 - factor)
+
+
+def _forward(pipeline: Pipeline, images: torch.Tensor, *, end_to_end: float = 1.0):
+    """:func:`forward_parts` plus a CNN front-end's logits (``None`` for the paper's) and the crop ``(x0, y0, w, h)``.
+
+    ``end_to_end`` scales the gradient that reaches the CNN through the accumulator (not the logits returned).
+    """
     _, _, height, width = images.shape
-    edges = pipeline.front_end(images.to(pipeline.device))
+    images = images.to(pipeline.device)
+    logits = None
+    if isinstance(pipeline.front_end, CNNFrontEnd):
+        logits = pipeline.front_end.logits(images)
+        edges = sparse_ridges(_scale_gradient(logits, end_to_end), keep_fraction=pipeline.front_end.keep_fraction)
+    else:
+        edges = pipeline.front_end(images)
     camera = None if pipeline.camera is None else pipeline.camera.for_image(width, height)
     x0, y0, w, h = _roi(camera, pipeline.crop_roi, width, height)
     frame = Frame(height, width, x0, y0)
     accumulator, grid = pipeline.lines(edges[..., y0:y0 + h, x0:x0 + w], frame)
-    return pipeline.head((accumulator, grid), frame), accumulator, grid, frame
+    return pipeline.head((accumulator, grid), frame), accumulator, grid, frame, logits, (x0, y0, w, h)
 
 
 def _cell_x(grid, frame: Frame, dtype: torch.dtype) -> torch.Tensor:
@@ -551,7 +585,7 @@ def evaluate(pipeline: Pipeline, data, *, batch_size: int = 4) -> dict[str, floa
     right = images = 0
     loss_sum = 0.0
     with torch.no_grad():
-        for batch, truth in _batches(data, batch_size, None):
+        for batch, truth, _ in _batches(data, batch_size, None):
             out, acc, grid, frame = forward_parts(pipeline, batch)
             loss, _ = detection_loss(out, acc, grid, frame, truth, pipeline.head.min_votes_at(frame.width))
             right += _right(out.detections(), truth, frame.width)
@@ -579,7 +613,8 @@ def _optimizer(pipeline: Pipeline, lr_scale: float) -> torch.optim.Optimizer:
         seen.add(id(p))
     rest = [p for p in pipeline.parameters() if p.requires_grad and id(p) not in seen]
     if rest:  # the CNN's weights
-        groups.append({"params": rest, "lr": 3e-3 * lr_scale, "name": "cnn"})
+        # 1e-2: with the dense ridge term, 12 epochs at 3e-3 reached 33 % validation, at 1e-2 67 %
+        groups.append({"params": rest, "lr": 1e-2 * lr_scale, "name": "cnn"})
     return torch.optim.Adam(groups)
 
 
@@ -621,7 +656,8 @@ def _fingerprint(**config: Any) -> str:
 def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str | os.PathLike, preset: str = "gch",
           view: str | None = None, frontend: str = "paper", search: str = "gradient", epochs: int = 6,
           patience: int = 3, batch_size: int = 4, lr_scale: float = 1.0, seed: int = 0, cnn_channels: int = 16,
-          augment: str = "none", canny_width: float = DEFAULT_CANNY_WIDTH,
+          augment: str = "none", canny_width: float = DEFAULT_CANNY_WIDTH, ridge_weight: float = 1.0,
+          end_to_end: float = 0.0,
           camera: CameraModel | None = None, device: str = "cpu", restart: bool = False, progress: bool = True,
           plot: str | os.PathLike | None = None, log: Callable[[str], None] = print,
           stop_after_epochs: int | None = None) -> dict[str, Any]:
@@ -646,6 +682,15 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             forward pass stays exact, only the gradient changes). The op's own 0.05 feels a
             chain only within a few percent of a threshold; a dark frame's wire, at a fifth of
             it, needs about 0.5 to be felt at all.
+        ridge_weight: the CNN front-end's dense term (:func:`wirenet.frontends.wire_ridge_loss`,
+            the labelled line's pixels against the rest, from the labels' ``tilt`` column) added
+            to the detection loss with this weight; ``0``: the detection loss alone. Ignored for
+            the paper's front-end.
+        end_to_end: the factor on the detection loss's gradient that reaches the CNN through the
+            accumulator (the band and the head always get all of it). ``0`` (the default): the
+            network learns from its dense term alone. Measured on a 1000 x 750 twin (RtoR, 12
+            epochs): the full gradient (``1``, dense term weight 1 or 30) left the validation
+            rate at 0 % and the training loss rising; ``1e-3`` and ``0`` both reached 67 %.
         augment: ``"none"``, or ``"exposure"``: each training image of a gradient step is, with
             probability 1/2, shown at an exposure log-uniform between 1/4 and 4 times its own
             (:func:`exposure`), and both searches validate on the validation images plus one
@@ -673,6 +718,12 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     if isinstance(canny_width, bool) or not isinstance(canny_width, (int, float)) or not (
             math.isfinite(canny_width) and canny_width > 0):
         raise ValueError(f"--canny-width must be a finite positive number, got {canny_width!r}")
+    if isinstance(ridge_weight, bool) or not isinstance(ridge_weight, (int, float)) or not (
+            math.isfinite(ridge_weight) and ridge_weight >= 0):
+        raise ValueError(f"--ridge-weight must be a finite number >= 0, got {ridge_weight!r}")
+    if isinstance(end_to_end, bool) or not isinstance(end_to_end, (int, float)) or not (
+            math.isfinite(end_to_end) and end_to_end >= 0):
+        raise ValueError(f"--end-to-end must be a finite number >= 0, got {end_to_end!r}")
     if augment not in AUGMENTS:
         raise ValueError(f"--augment {augment!r}: choose one of {', '.join(AUGMENTS)}")
     if view is not None and view not in paper.VIEWS:
@@ -694,7 +745,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     fingerprint = _fingerprint(train=os.path.realpath(train_dir), val=os.path.realpath(val_dir), preset=preset,
                                views=views, frontend=frontend, search=search, batch_size=batch_size,
                                lr_scale=lr_scale, seed=seed, cnn_channels=cnn_channels, camera=camera,
-                               augment=augment, canny_width=canny_width)
+                               augment=augment, canny_width=canny_width,
+                               **({"ridge_weight": ridge_weight, "end_to_end": end_to_end} if frontend == "cnn" else {}))
     state: dict[str, Any] = {"fingerprint": fingerprint, "views": {}}
     if ckpt_path.exists() and not restart:
         state = torch.load(ckpt_path, map_location="cpu", weights_only=True)
@@ -715,7 +767,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         val_data = _load_images(val_samples_v)
         if augment == "exposure":
             val_data = _with_exposures(val_data, seed)
-        n_train = sum(len(x) for _, x in train_data)
+        n_train = sum(len(x) for _, x, _ in train_data)
         pipeline = build_learnable(preset, v, base, frontend=frontend, device=device, cnn_channels=cnn_channels,
                                    seed=seed)
         _freeze_fixed(pipeline)
@@ -751,12 +803,14 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
                     pipeline.train()
                     generator = torch.Generator().manual_seed(seed * 100003 + epoch)
                     loss_sum = 0.0
-                    for batch, truth in _batches(train_data, batch_size, generator):
+                    for batch, truth, tilt in _batches(train_data, batch_size, generator):
                         if augment == "exposure":
                             batch = exposure(batch, _exposure_factors(len(truth), generator))
-                        out_b, acc, grid, frame = forward_parts(pipeline, batch)
+                        out_b, acc, grid, frame, logits, roi = _forward(pipeline, batch, end_to_end=end_to_end)
                         loss, _ = detection_loss(out_b, acc, grid, frame, truth,
                                                  pipeline.head.min_votes_at(frame.width))
+                        if logits is not None and ridge_weight > 0:
+                            loss = loss + ridge_weight * wire_ridge_loss(logits, truth, tilt, roi=roi)
                         optimizer.zero_grad(set_to_none=True)
                         loss.backward()
                         optimizer.step()
@@ -811,7 +865,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         result["views"][v] = entry
         result["training"][v] = {
             "train": str(train_dir), "val": str(val_dir), "train_images": n_train, "search": search,
-            "augment": augment, "canny_width": canny_width, "val_images": sum(len(x) for _, x in val_data),
+            "augment": augment, "canny_width": canny_width,
+            **({"ridge_weight": ridge_weight, "end_to_end": end_to_end} if frontend == "cnn" else {}), "val_images": sum(len(x) for _, x, _ in val_data),
             "best_epoch": best["epoch"], "val_rate": best["val_rate"], "hand_set_val_rate": vs["hand_set_val_rate"],
             "evaluations": vs["evaluations"], "seconds": round(vs.get("seconds", 0.0), 1),
             "history": [{k: h[k] for k in ("epoch", "train_loss", "val_rate", "val_loss")} for h in vs["history"]],

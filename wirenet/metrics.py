@@ -38,6 +38,8 @@ class Label:
     width: int | None = None
     session: int | None = None
     view: str | None = None
+    #: the wire's slope dx/dy in the undistorted frame (a twin's ``tilt`` column), when known
+    tilt: float | None = None
 
 
 def _float_or_none(text: str | None) -> float | None:
@@ -65,7 +67,8 @@ def load_labels(path: str | os.PathLike) -> dict[str, Label]:
             try:
                 labels[_normalise(row["file"])] = Label(
                     file=row["file"], x=_float_or_none(row["x"]), width=_int_or_none(row.get("width")),
-                    session=_int_or_none(row.get("session")), view=row.get("view") or None)
+                    session=_int_or_none(row.get("session")), view=row.get("view") or None,
+                    tilt=_float_or_none(row.get("tilt")))
             except ValueError as exc:
                 raise ValueError(f"{path}, line {line}: {exc}") from None
     return labels
