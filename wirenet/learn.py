@@ -87,7 +87,7 @@ from wirenet import paper, reference
 from wirenet.camera import CameraModel
 from wirenet.data import infer_view, read_gray
 from wirenet.detection import Detection
-from wirenet.frontends import CNNFrontEnd, sparse_ridges, wire_ridge_loss
+from wirenet.frontends import CNNFrontEnd, RidgeNet, load_frontend, save_frontend, sparse_ridges, wire_ridge_loss
 from wirenet.heads import Frame, SoftDetections, soft_argmax
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.segments import vertical_band
@@ -230,8 +230,6 @@ def build_learnable(preset: str, view: str, camera: CameraModel, *, values: dict
     elif frontend == "paper":
         front = PaperFrontEnd(camera, params, learn_blur_sigma=True)
     elif frontend == "cnn":
-        from wirenet.frontends import CNNFrontEnd
-
         front = CNNFrontEnd(camera, channels=cnn_channels, seed=seed)
     else:
         raise ValueError(f"frontend must be one of {', '.join(FRONTENDS)} or a module, got {frontend!r}")
@@ -855,8 +853,6 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         best = vs["best"]
         entry = dict(best["values"])
         if frontend == "cnn":
-            from wirenet.frontends import RidgeNet, save_frontend
-
             net = RidgeNet(channels=cnn_channels)
             net.load_state_dict(best["cnn"])
             weights = out.with_name(f"{out.stem}.{v}.cnn.pt")
@@ -1031,8 +1027,6 @@ def params_engine(params: dict[str, Any] | str | os.PathLike, *, device: str = "
             pipelines.clear()
             frontend: Any = "paper"
             if params.get("frontend") == "cnn":
-                from wirenet.frontends import CNNFrontEnd, load_frontend
-
                 frontend = CNNFrontEnd(camera, net=load_frontend(base / values["cnn_weights"]))
             pipe = build_learnable(params["preset"], key, camera, values=values, frontend=frontend, device=device)
             pipelines[(key, camera)] = pipe.eval()
