@@ -12,6 +12,7 @@ from wirenet.frontends import (
     CNNFrontEnd,
     RidgeNet,
     load_frontend,
+    noise_normalise,
     ridge_cnn,
     save_frontend,
     sparse_ridges,
@@ -223,3 +224,16 @@ def test_one_step_on_the_ridge_term_lowers_it_on_a_fixed_batch():
     optimizer.step()
     with torch.no_grad():
         assert float(loss()) < float(before.detach())
+
+
+def test_noise_normalise_gives_the_same_input_in_any_light():
+    rng = np.random.default_rng(0)
+    scene = torch.from_numpy(rng.normal(0, 2, (2, 1, H, W))).float()
+    scene[..., 20] += 6  # a ridge three noise levels high
+    bright, dark = noise_normalise(100 + 4 * scene), noise_normalise(30 + scene)
+    torch.testing.assert_close(bright, dark, rtol=1e-4, atol=1e-4)
+    # in units of 4 x the second differences' spread, sqrt(6) sigma for white noise: 6 / (4 sqrt(6) 2)
+    height = float((dark[..., 20] - dark[..., 10]).mean())
+    assert height == pytest.approx(6 / (4 * np.sqrt(6) * 2), rel=0.15)
+    flat = noise_normalise(torch.full((1, 1, H, W), 80, dtype=torch.uint8))
+    assert bool(torch.isfinite(flat).all()) and float(flat.abs().max()) == 0.0

@@ -4,7 +4,9 @@
 :class:`wirenet.pipeline.Pipeline`: raw ``(B, 1, H, W)`` 8-bit images in, ``(B, 1, H, W)`` maps on
 the 0-255 scale out (255 = "wire pixel", like a Canny edge), so the same near-vertical accumulator
 and head read it. The image is first undistorted with the OpenCV-exact op (the head reports x in
-``cv2.undistort``'s frame), then :func:`ridge_cnn` runs a few convolutions. The weights are
+``cv2.undistort``'s frame), put in units of its own noise (:func:`noise_normalise`), and
+:func:`ridge_cnn` runs a few convolutions. ``wirenet learn --frontend cnn`` teaches them which
+pixels are wire with :func:`wire_ridge_loss` (dense: the labelled line in every row). The weights are
 camera-independent; :func:`save_frontend` / :func:`load_frontend` keep them in a ``torch.save``
 file with the network's shape, so a file trained for one camera serves any.
 
