@@ -88,7 +88,47 @@ def _isolated_vertical_lines(draw):
             edges[hole:hole + gap, c] = 0
             if (edges[:, c] > 0).sum() < threshold:
                 edges[y:y + length, c] = 255
+    if not _no_line_joins_two_columns(edges, threshold):
+        # keep the first line only: a single run is isolated whatever the image
+        edges[:, columns[0] + 1:] = 0
     return edges, dict(threshold=threshold, min_line_length=min_length, max_line_gap=gap)
+
+
+def _no_line_joins_two_columns(edges: np.ndarray, threshold: int) -> bool:
+    """No accumulator bin of OpenCV's grid (1 px, 1 degree) holds ``threshold`` votes from pixels of two columns.
+
+    Columns eight apart are not enough in a short image: a slanted line through two short runs
+    (e.g. rows 0-4 of column 8 and rows 14-18 of column 0, at about 30 degrees) collects a few
+    pixels of each, and when OpenCV's random visiting reaches it first it answers with single-point
+    segments on that line (found by hypothesis: threshold 5, 20 x 9 pixels). A pixel within 1e-6 of
+    a rounding tie counts in both bins, so this errs towards calling a case joined.
+    """
+    ys, xs = np.nonzero(edges)
+    if len(set(xs.tolist())) < 2:
+        return True
+    angles = np.arange(180) * (math.pi / 180)
+    rho = xs[None, :] * np.cos(angles)[:, None] + ys[None, :] * np.sin(angles)[:, None]
+    low, high = np.floor(rho + 0.5 - 1e-6), np.floor(rho + 0.5 + 1e-6)
+    pixel = np.arange(len(xs))
+    for n in range(1, 180):  # angle 0 is the columns' own line
+        votes: dict[float, set[int]] = {}
+        for bins in (low[n], high[n]):
+            for value, k in zip(bins.tolist(), pixel.tolist()):
+                votes.setdefault(value, set()).add(k)
+        for voters in votes.values():
+            if len(voters) >= threshold and len({int(xs[k]) for k in voters}) > 1:
+                return False
+    return True
+
+
+def test_two_short_runs_that_a_slanted_line_joins_are_not_isolated():
+    edges = np.zeros((20, 9), np.uint8)
+    edges[0:5, 8] = 255
+    edges[14:19, 0] = 255  # OpenCV answered ((8, 0), (8, 4)), ((0, 16), (0, 16)), ((0, 18), (0, 18)) here
+    assert not _no_line_joins_two_columns(edges, 5)
+    assert _no_line_joins_two_columns(edges, 7)  # no slanted line collects 7 of their 10 pixels
+    edges[:, 8] = 0
+    assert _no_line_joins_two_columns(edges, 5)
 
 
 @settings(max_examples=examples(40), deadline=None)
