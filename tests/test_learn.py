@@ -338,3 +338,19 @@ def test_the_cnn_learns_from_its_dense_term_and_the_head_from_the_detection_loss
     for name, value in (("ridge_weight", -1.0), ("end_to_end", math.nan)):
         with pytest.raises(ValueError, match=f"--{name.replace('_', '-')} must be"):
             learn.train(train_dir, train_dir, out=tmp_path / "bad.json", **options, **{name: value})
+
+
+def test_learn_command_passes_the_cnn_options_and_names_a_bad_one(tmp_path, capsys):
+    train_dir = _labelled(tmp_path / "train", [20, None], tilt=True)
+    out = tmp_path / "cnn.json"
+    code = main(["learn", "--train", str(train_dir), "--val", str(train_dir), "--frontend", "cnn", "--epochs", "1",
+                 "--out", str(out), "--ridge-weight", "2", "--end-to-end", "0.5", "--no-progress"])
+    assert code == 0
+    info = json.loads(out.read_text())["training"]["RtoR"]
+    assert (info["ridge_weight"], info["end_to_end"]) == (2.0, 0.5)
+    for flag in ("--ridge-weight", "--end-to-end"):
+        with pytest.raises(SystemExit) as exit_info:
+            main(["learn", "--train", str(train_dir), "--val", str(train_dir), "--frontend", "cnn",
+                  "--out", str(tmp_path / "bad.json"), flag, "-1"])
+        assert exit_info.value.code == 2
+        assert f"argument {flag}: must be a finite number >= 0, got -1" in capsys.readouterr().err
