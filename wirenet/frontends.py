@@ -123,8 +123,6 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
         >>> out.shape
         torch.Size([1, 1, 8, 8])
     """
-    if not 0 < keep_fraction <= 1:
-        raise ValueError(f"keep_fraction must be in (0, 1], got {keep_fraction!r}")
     return sparse_ridges(ridge_logits(images, net), keep_fraction=keep_fraction)
 
 

@@ -713,15 +713,12 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         raise ValueError(f"--frontend {frontend!r}: choose one of {', '.join(FRONTENDS)}")
     if search not in SEARCHES:
         raise ValueError(f"--search {search!r}: choose one of {', '.join(SEARCHES)}")
-    if isinstance(canny_width, bool) or not isinstance(canny_width, (int, float)) or not (
-            math.isfinite(canny_width) and canny_width > 0):
-        raise ValueError(f"--canny-width must be a finite positive number, got {canny_width!r}")
-    if isinstance(ridge_weight, bool) or not isinstance(ridge_weight, (int, float)) or not (
-            math.isfinite(ridge_weight) and ridge_weight >= 0):
-        raise ValueError(f"--ridge-weight must be a finite number >= 0, got {ridge_weight!r}")
-    if isinstance(end_to_end, bool) or not isinstance(end_to_end, (int, float)) or not (
-            math.isfinite(end_to_end) and end_to_end >= 0):
-        raise ValueError(f"--end-to-end must be a finite number >= 0, got {end_to_end!r}")
+    for flag, value, zero_ok in (("--canny-width", canny_width, False), ("--ridge-weight", ridge_weight, True),
+                                 ("--end-to-end", end_to_end, True)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                math.isfinite(value) and (value >= 0 if zero_ok else value > 0)):
+            kind = "a finite number >= 0" if zero_ok else "a finite positive number"
+            raise ValueError(f"{flag} must be {kind}, got {value!r}")
     if augment not in AUGMENTS:
         raise ValueError(f"--augment {augment!r}: choose one of {', '.join(AUGMENTS)}")
     if view is not None and view not in paper.VIEWS:
