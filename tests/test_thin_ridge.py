@@ -49,6 +49,16 @@ def test_isolation_rejects_a_thin_gap_between_dark_bands():
     assert float(_both(_row(values), isolation=8).max()) == 0.0
 
 
+def test_one_quiet_side_keeps_a_line_beside_a_rope_border_and_not_a_gap():
+    # a thin bright line 5 px right of a dark rope's border: the left surround holds the border
+    beside = [30.0] * 8 + [100.0] * 5 + [125.0] + [100.0] * 9
+    assert float(_both(_row(beside), isolation=8).max()) == 0.0
+    assert float(_both(_row(beside), isolation=8, isolated_sides=1).max()) == pytest.approx(25.0)
+    # a thin gap between two dark bands has a step on both sides: still no answer
+    gap = [100.0] * 4 + [20.0] * 6 + [90.0] + [20.0] * 6 + [100.0] * 4
+    assert float(_both(_row(gap), isolation=8, isolated_sides=1).max()) == 0.0
+
+
 def test_gradient_and_batch_invariance():
     torch.manual_seed(0)
     image = torch.rand(3, 1, 5, 30, dtype=torch.float64, requires_grad=True)
@@ -64,11 +74,14 @@ def test_bad_input():
         thin_ridge(torch.zeros(1, 1, 4, 4, dtype=torch.uint8))
     with pytest.raises(ValueError, match="guard"):
         thin_ridge(torch.zeros(1, 1, 4, 4), guard=1)
+    with pytest.raises(ValueError, match="isolated_sides"):
+        thin_ridge(torch.zeros(1, 1, 4, 4), isolated_sides=0)
     with pytest.raises(ValueError, match="shape"):
         thin_ridge(torch.zeros(4, 4))
 
 
-def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance: float) -> np.ndarray:
+def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance: float,
+                          isolated_sides: int = 2) -> np.ndarray:
     """The docstring's formula, one pixel at a time."""
     width, g = row.size, guard
     reach = max(g, isolation)
@@ -76,17 +89,21 @@ def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance
     for x in range(reach, width - reach):
         laplace = row[x] - 0.5 * (row[x - 1] + row[x + 1])
         flanks = max(abs(row[x - g] - row[x + g]), abs(row[x - g + 1] - row[x - g]), abs(row[x + g - 1] - row[x + g]))
-        for k in range(g + 1, reach + 1):
-            flanks = max(flanks, abs(row[x + k] - row[x + k - 1]), abs(row[x - k] - row[x - k + 1]))
+        right = max([abs(row[x + k] - row[x + k - 1]) for k in range(g + 1, reach + 1)], default=0.0)
+        left = max([abs(row[x - k] - row[x - k + 1]) for k in range(g + 1, reach + 1)], default=0.0)
+        flanks = max(flanks, max(left, right) if isolated_sides == 2 else min(left, right))
         out[x] = max(abs(laplace) - max(flanks - tolerance, 0.0), 0.0)
     return out
 
 
 @settings(max_examples=examples(25))
 @given(width=st.integers(1, 40), guard=st.integers(2, 5), isolation=st.integers(0, 10),
-       tolerance=st.sampled_from([0.0, 0.5, 3.0]), seed=st.integers(0, 2**16))
-def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, tolerance, seed):
+       isolated_sides=st.sampled_from([1, 2]), tolerance=st.sampled_from([0.0, 0.5, 3.0]),
+       seed=st.integers(0, 2**16))
+def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, isolated_sides, tolerance, seed):
     rows = np.random.default_rng(seed).integers(0, 256, (3, width)).astype(np.float64)
-    out = _both(torch.from_numpy(rows).view(1, 1, 3, width), guard=guard, isolation=isolation, tolerance=tolerance)
+    out = _both(torch.from_numpy(rows).view(1, 1, 3, width), guard=guard, isolation=isolation,
+                isolated_sides=isolated_sides, tolerance=tolerance)
     for r in range(3):
-        np.testing.assert_array_equal(out[0, 0, r].numpy(), _reference_thin_ridge(rows[r], guard, isolation, tolerance))
+        np.testing.assert_array_equal(out[0, 0, r].numpy(),
+                                      _reference_thin_ridge(rows[r], guard, isolation, tolerance, isolated_sides))

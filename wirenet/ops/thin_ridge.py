@@ -16,8 +16,8 @@ from wirenet.ops._checks import check_image_batch
 __all__ = ["thin_ridge", "ThinRidge"]
 
 
-def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, tolerance: float | torch.Tensor = 0.0,
-               signed: bool = False) -> torch.Tensor:
+def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2,
+               tolerance: float | torch.Tensor = 0.0, signed: bool = False) -> torch.Tensor:
     r"""Thin-line response along x (for near-vertical lines) of each image.
 
     .. math::
@@ -29,7 +29,10 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, toler
     ``guard`` pixels away, are flat and at the same level, in quiet surroundings: ``q`` is the
     largest step ``|I(x+k) - I(x+k-1)|`` for ``guard < |k| <= isolation`` (0 when ``isolation
     <= guard``), so that the thin bright gap between two dark ropes, or a line along a cable, does
-    not pass for a free-hanging wire. A step edge makes the flanks differ by its
+    not pass for a free-hanging wire. With ``isolated_sides=1``, ``q`` is the smaller of the two
+    sides' largest steps: one quiet side is enough, so a wire passing a few pixels from one rope's
+    border still answers, while a gap between two ropes (steps on both sides) still does not.
+    A step edge makes the flanks differ by its
     height; a line wider than about ``2 guard - 3`` pixels makes a flank non-flat or ``L`` zero;
     smooth shading makes ``L`` near zero. The two neighbours of a line answer with half its
     response (they look like ridges of the other polarity): take the maximum along x.
@@ -38,6 +41,7 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, toler
         image: ``(B, 1, H, W)`` floating images (any scale).
         guard: distance of the flanks in pixels (>= 2).
         isolation: how far out (pixels) the surroundings must be free of steps larger than the ridge.
+        isolated_sides: on how many sides (2: both, 1: at least one) the surroundings must be.
         tolerance: flank differences and steps up to this size are taken for noise and not held
             against the ridge: a number, or one per image as a ``(B,)`` tensor. Without it, the
             largest of a dozen noisy differences would swallow a faint ridge in a noisy image.
@@ -59,6 +63,8 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, toler
         raise TypeError(f"image must be floating, got {image.dtype}")
     if int(guard) != guard or guard < 2:
         raise ValueError(f"guard must be an integer >= 2, got {guard}")
+    if isolated_sides not in (1, 2) or isinstance(isolated_sides, bool):
+        raise ValueError(f"isolated_sides must be 1 or 2, got {isolated_sides!r}")
     width = image.shape[-1]
     out = torch.zeros_like(image)
     g = guard
@@ -71,17 +77,23 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, toler
         return image[..., reach + offset:reach + offset + n]
 
     laplace = at(0) - 0.5 * (at(-1) + at(1))
-    # Every flank and surround term is a step |I(j + 1) - I(j)|: on the right those at j = x + g - 1
-    # .. x + reach - 1, on the left at j = x - reach .. x - g. Both are windows of one running
-    # maximum over the steps, computed once (the same values as taking each step separately).
+    # Every flank and surround term is a step |I(j + 1) - I(j)|: the flank steps at j = x - g and
+    # x + g - 1, the surround on the left at j = x - reach .. x - g - 1 and on the right at
+    # j = x + g .. x + reach - 1. Each surround is a window of one running maximum over the
+    # steps, computed once (the same values as taking each step separately).
     steps = (image[..., 1:] - image[..., :-1]).abs()
-    span = reach - g + 1
-    if span > 1:
-        steps = torch.nn.functional.max_pool1d(steps.reshape(-1, 1, width - 1), span, stride=1).view(
+
+    def step_at(offset: int) -> torch.Tensor:  # |I(j + 1) - I(j)| at j = x + offset
+        return steps[..., reach + offset:reach + offset + n]
+
+    flanks = torch.maximum((at(-g) - at(g)).abs(), torch.maximum(step_at(-g), step_at(g - 1)))
+    span = reach - g
+    if span > 0:
+        surround = torch.nn.functional.max_pool1d(steps.reshape(-1, 1, width - 1), span, stride=1).view(
             *image.shape[:-1], width - span)
-    right = steps[..., reach + g - 1:reach + g - 1 + n]
-    left = steps[..., :n]
-    flanks = torch.maximum((at(-g) - at(g)).abs(), torch.maximum(left, right))
+        left, right = surround[..., :n], surround[..., reach + g:reach + g + n]
+        quiet = torch.maximum(left, right) if isolated_sides == 2 else torch.minimum(left, right)
+        flanks = torch.maximum(flanks, quiet)
     tolerance = torch.as_tensor(tolerance, dtype=image.dtype, device=image.device)
     if tolerance.dim() == 1:
         tolerance = tolerance.view(-1, 1, 1, 1)
@@ -98,10 +110,12 @@ class ThinRidge(nn.Module):
         torch.Size([2, 1, 8, 16])
     """
 
-    def __init__(self, *, guard: int = 3, isolation: int = 0, tolerance: float = 0.0, signed: bool = False) -> None:
+    def __init__(self, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2, tolerance: float = 0.0,
+                 signed: bool = False) -> None:
         super().__init__()
-        self.guard, self.isolation, self.tolerance, self.signed = guard, isolation, tolerance, signed
+        self.guard, self.isolation, self.isolated_sides = guard, isolation, isolated_sides
+        self.tolerance, self.signed = tolerance, signed
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return thin_ridge(image, guard=self.guard, isolation=self.isolation, tolerance=self.tolerance,
-                          signed=self.signed)
+        return thin_ridge(image, guard=self.guard, isolation=self.isolation, isolated_sides=self.isolated_sides,
+                          tolerance=self.tolerance, signed=self.signed)
