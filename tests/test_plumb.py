@@ -118,7 +118,7 @@ VOTES_ONLY = PlumbParams(line_z_min=None)
 
 
 def test_a_window_lowers_the_bar_only_where_it_looks():
-    image = _faint_line(7.0, seed=0)  # votes z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
+    image = _faint_line(6.5, seed=0)  # votes z 6.4: below z_min = 8 for the whole frame, above window_z_min = 5
     blocks = row_blocks(image)
     alone = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(alone["found"][0]) and 5 < float(alone["z"][0]) < 8
@@ -178,3 +178,51 @@ def test_the_line_sum_look_wants_the_whole_height():
     for seed in range(10):
         out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)
         assert not bool(out["found"][0]) and float(out["line_z"][0]) < PlumbParams().line_z_min
+
+
+
+def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
+    """4000 x 800 wall (100, noise 2) with a dark rope (40) whose right border is at x = 396;
+    ``wire``: a thin bright line at x = 401.3, 5.3 px from that border (inside the isolation
+    distance, past the guard)."""
+    rng = np.random.default_rng(seed)
+    height, width = 800, 4000
+    image = 100 + rng.normal(0, 2, (height, width))
+    image[:, 376:396] = 40
+    if wire:
+        columns = np.arange(width)
+        line = np.exp(-0.5 * ((columns - 401.3) / 0.6) ** 2)
+        image += 25 * line / line.sum()
+    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
+
+
+def test_a_wire_beside_a_rope_border_needs_one_quiet_side():
+    image = _rope_scene(wire=True)
+    both = plumb_line(image, params=PlumbParams(isolated_sides=2, line_z_min=None))
+    one = plumb_line(image, params=PlumbParams(line_z_min=None))
+    assert not bool(both["found"][0])
+    assert bool(one["found"][0]) and abs(float(one["x"][0]) - 401.3) < 0.25
+    assert not bool(plumb_line(_rope_scene(wire=False))["found"][0])
+
+
+@pytest.mark.parametrize("index", [107, 693])
+def test_twin_wires_running_beside_a_rope_are_found(index):
+    # LtoR of twin seed 5150, session 2: the wire runs 3-6 px from a rope's border over most
+    # of the height; with both sides required to be quiet, neither the votes nor the second look find it
+    image, truth = render_frame("LtoR", 2, index, seed=5150)
+    camera = view_camera("LtoR")
+    tensor = torch.from_numpy(image)[None, None]
+    assert not bool(plumb_line(tensor, camera, params=PlumbParams(isolated_sides=2))["found"][0])
+    out = plumb_line(tensor, camera)
+    assert bool(out["found"][0]) and abs(float(out["x"][0]) - truth["x"]) < 0.25
+
+
+@pytest.mark.parametrize("seed", [106, 117])
+def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
+    # LtoR without a wire: two ropes converge, and the thin bright gap between them is a ridge
+    # over one quarter of the height, which the votes take for a wire without the quarter rule
+    image, truth = render_frame("LtoR", 2, 200, seed=seed, with_wire=False)
+    camera = view_camera("LtoR")
+    tensor = torch.from_numpy(image)[None, None]
+    assert bool(plumb_line(tensor, camera, params=PlumbParams(support_quarter_share=1.0))["found"][0])
+    assert not bool(plumb_line(tensor, camera)["found"][0])

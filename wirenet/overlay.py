@@ -131,8 +131,7 @@ def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, vie
 def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
     import torch
 
-    from wirenet.ops.thin_ridge import thin_ridge
-    from wirenet.plumb import PlumbParams, plumb_line
+    from wirenet.plumb import PlumbParams, _ridge_response, plumb_line
 
     params = PlumbParams()
     tensor = torch.from_numpy(np.ascontiguousarray(image))[None, None]
@@ -144,8 +143,7 @@ def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
         block = max(1, round(params.block_rows * width / 4000))
         blocks = height // block
         y = tensor.float()[:, :, :blocks * block].reshape(1, 1, blocks, block, width).mean(dim=3)
-        isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
-        response = thin_ridge(y, guard=params.guard, isolation=isolation)[0, 0]
+        response = _ridge_response(y, params)[0, 0]
         laplace = y[0, 0, :, 1:-1] - 0.5 * (y[0, 0, :, :-2] + y[0, 0, :, 2:])
         noise = float(1.4826 * laplace.abs().median().clamp_min(1e-3))
         left = torch.nn.functional.pad(response, (1, 0))[..., :-1]

@@ -62,6 +62,9 @@ class PlumbParams:
         guard: flank distance of the thin-ridge response, in pixels of the image.
         isolation: how far (pixels at 4000 px width, scaled) the surroundings of a ridge point
             must be free of steps larger than the ridge (see :func:`~wirenet.ops.thin_ridge.thin_ridge`).
+        isolated_sides: on how many sides: 1, so that a wire running a few pixels beside a rope's
+            border answers (2, both sides, missed 6 of 16 such LtoR frames of one twin sequence);
+            the thin gap between two ropes has steps on both sides and still does not.
         point_snr: a ridge point votes when its response exceeds this many noise units.
         saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
         max_tilt: largest ``|dx/dy|`` of the wire in the undistorted frame (0.035 is 2 degrees
@@ -69,6 +72,11 @@ class PlumbParams:
         z_min: the line's votes must stand this many standard deviations above the rest of the
             frame's vote profile.
         support_min: and the fraction of blocks along the line holding a ridge point must be at least this.
+        support_quarter_share: and no quarter of the height may hold more than this share of
+            those blocks: a wire spans the frame (fading, perhaps), while the thin gap where two
+            ropes nearly touch, the line most often taken for a wire in LtoR, is a ridge over a
+            short stretch (measured: every such false detection had 0.92-1.0 of its blocks in one
+            quarter, the wires found at most 0.82).
         refine_halfwidth: points within this distance (image pixels) of the line refine it.
         segments: the height is cut into this many bands; a line's score is the sum over bands of
             ``tanh(votes in the band / (segment_saturation * blocks per band))``, so a line must be
@@ -94,11 +102,13 @@ class PlumbParams:
     block_rows: int = 16
     guard: int = 3
     isolation: int = 8
+    isolated_sides: int = 1
     point_snr: float = 1.5
     saturation_snr: float = 6.0
     max_tilt: float = 0.035
     z_min: float = 8.0
     support_min: float = 0.03
+    support_quarter_share: float = 0.9
     refine_halfwidth: float = 1.5
     segments: int = 8
     segment_saturation: float = 0.05
@@ -171,6 +181,16 @@ def _block_size(width: int, params: PlumbParams) -> int:
     return max(1, round(params.block_rows * width / 4000))
 
 
+def _isolation(width: int, params: PlumbParams) -> int:
+    return max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
+
+
+def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, signed: bool = False) -> torch.Tensor:
+    """:func:`~wirenet.ops.thin_ridge.thin_ridge` of row blocks with the detector's guard and isolation."""
+    return thin_ridge(means, guard=params.guard, isolation=_isolation(means.shape[-1], params),
+                      isolated_sides=params.isolated_sides, tolerance=tolerance, signed=signed)
+
+
 def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
     """The detector's first stage: rows averaged in blocks of ``params.block_rows`` (scaled to the width).
 
@@ -233,8 +253,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     device = means.device
     y = means if means.is_floating_point() else means.float()
 
-    isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
-    response = thin_ridge(y, guard=params.guard, isolation=isolation)[:, 0]  # (B, Hb, W)
+    response = _ridge_response(y, params)[:, 0]  # (B, Hb, W)
     laplace = torch.zeros_like(y[:, 0])
     laplace[..., 1:-1] = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
     # the frame's noise in L: a robust scale over all of it (the wire is a negligible share)
@@ -309,18 +328,20 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     near = torch.stack([profile.gather(1, (peak_bin + k).clamp(0, bins - 1)[:, None])[:, 0] for k in (-1, 0, 1)], 1)
     x_line = x_line + (near[:, 2] - near[:, 0]) / near.sum(1).clamp_min(1e-6)
 
-    xs, ts, support = [], [], []
+    xs, ts, support, share = [], [], [], []
     for image in range(batch):
         mine = b == image
-        xi, ti, si = _refine(u[mine], v[mine] - y_mid, weight[mine], row[mine], x_line[image], tilt0[image],
-                             params.refine_halfwidth, blocks)
+        xi, ti, si, qi = _refine(u[mine], v[mine] - y_mid, weight[mine], row[mine], x_line[image], tilt0[image],
+                                 params.refine_halfwidth, blocks)
         xs.append(xi)
         ts.append(ti)
         support.append(si)
+        share.append(qi)
     x_mid = torch.stack(xs)
     tilt = torch.stack(ts)
     support_t = torch.stack(support)
-    found = (z >= z_min) & (support_t >= params.support_min) & torch.isfinite(x_mid)
+    found = ((z >= z_min) & (support_t >= params.support_min) & (torch.stack(share) <= params.support_quarter_share)
+             & torch.isfinite(x_mid))
     again = ~found
     if window is not None:
         again &= ~bounded  # a windowed look has its own, lower threshold
@@ -463,9 +484,8 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     device = y.device
     steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
     step_noise = 1.4826 * steps.median(dim=1).values
-    isolation = max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
-    response = thin_ridge(y, guard=params.guard, isolation=isolation,
-                          tolerance=params.line_tolerance * step_noise, signed=True)
+    response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True)
+    isolation = _isolation(width, params)
     laplace = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
     noise = 1.4826 * laplace.abs().flatten(1).median(dim=1).values.clamp_min(1e-3)
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
@@ -509,15 +529,17 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
-            t0: torch.Tensor, halfwidth: float, blocks: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Weighted least squares of ``u = x0 + t dv`` over the points near the line; support fraction."""
+            t0: torch.Tensor, halfwidth: float, blocks: int) -> tuple[torch.Tensor, ...]:
+    """Weighted least squares of ``u = x0 + t dv`` over the points near the line; the fraction of
+    blocks holding a point within 1 px of it, and the largest share of those in one quarter of the height."""
     x, t = x0, t0
     for shrink in (1.0, 0.75):
         near = (u - (x + t * dv)).abs() <= halfwidth * shrink
         wn = w * near
         total = wn.sum()
         if total <= 0:
-            return x, t, torch.zeros((), device=u.device)
+            zero = torch.zeros((), device=u.device)
+            return x, t, zero, zero
         mean_dv = (wn * dv).sum() / total
         mean_u = (wn * u).sum() / total
         var_dv = (wn * (dv - mean_dv) ** 2).sum() / total
@@ -527,7 +549,8 @@ def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tenso
     near = (u - (x + t * dv)).abs() <= 1.0
     rows_hit = torch.zeros(blocks, device=u.device)
     rows_hit[row[near]] = 1.0
-    return x, t, rows_hit.mean()
+    quarters = torch.stack([part.sum() for part in rows_hit.tensor_split(4)])
+    return x, t, rows_hit.mean(), quarters.max() / quarters.sum().clamp_min(1.0)
 
 
 class PlumbLineDetector(nn.Module):
