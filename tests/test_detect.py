@@ -300,11 +300,11 @@ FLAT_800 = CameraModel(fx=800.0, fy=800.0, cx=399.5, cy=299.5, name="flat", widt
 
 
 def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly(tmp_path):
-    # Frame 0 shows the wire clearly; frames 1-3 only faintly (votes z 5.5-7.2: below z_min = 8 anywhere,
+    # Frame 0 shows the wire clearly; frames 1-3 only faintly (votes z 5.4-7.7: below z_min = 8 anywhere,
     # above window_z_min = 5 near frame 0's wire); 4-5 have none; 20 is faint but 17 frames on.
     # The prior is measured on the votes alone: the second look (the line sum) finds the faint
     # frames by itself, as the end of this test shows.
-    frames = {0: (14.0, 100), 1: (6.0, 0), 2: (6.0, 5), 3: (6.0, 10), 4: (0.0, 20), 5: (0.0, 21), 20: (6.0, 8)}
+    frames = {0: (14.0, 100), 1: (7.0, 0), 2: (7.0, 3), 3: (7.0, 7), 4: (0.0, 20), 5: (0.0, 21), 20: (7.0, 8)}
     folder = tmp_path / "sequence"
     folder.mkdir()
     for number, (amplitude, seed) in frames.items():
@@ -335,7 +335,7 @@ def test_with_the_prior_a_missed_frame_is_looked_at_near_the_last_wire_before_th
     rng = np.random.default_rng(0)
     columns = np.arange(800)
     image = 100 + rng.normal(0, 3, (600, 800))
-    for amplitude, x in ((6.0, 400.3), (6.5, 600.2)):  # votes z 6.8 for the frame: neither reaches z_min
+    for amplitude, x in ((6.0, 400.3), (7.0, 600.2)):
         line = np.exp(-0.5 * ((columns - x) / 0.6) ** 2)
         image += amplitude * line / line.sum()
     folder = tmp_path / "sequence"

@@ -118,7 +118,7 @@ VOTES_ONLY = PlumbParams(line_z_min=None)
 
 
 def test_a_window_lowers_the_bar_only_where_it_looks():
-    image = _faint_line(6.5, seed=0)  # votes z 6.4: below z_min = 8 for the whole frame, above window_z_min = 5
+    image = _faint_line(7.0, seed=0)  # votes z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
     blocks = row_blocks(image)
     alone = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(alone["found"][0]) and 5 < float(alone["z"][0]) < 8
@@ -226,3 +226,14 @@ def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
     tensor = torch.from_numpy(image)[None, None]
     assert bool(plumb_line(tensor, camera, params=PlumbParams(support_quarter_share=1.0))["found"][0])
     assert not bool(plumb_line(tensor, camera)["found"][0])
+
+
+@pytest.mark.parametrize("width, sides", [(4000, 1), (3000, 1), (2000, 2), (1000, 2)])
+def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, sides):
+    from wirenet.ops.thin_ridge import thin_ridge
+    from wirenet.plumb import _isolation, _ridge_response
+
+    means = torch.rand(1, 1, 4, width, generator=torch.Generator().manual_seed(width)) * 100
+    params = PlumbParams()
+    expected = thin_ridge(means, guard=params.guard, isolation=_isolation(width, params), isolated_sides=sides)
+    assert torch.equal(_ridge_response(means, params), expected)

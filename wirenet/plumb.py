@@ -64,7 +64,10 @@ class PlumbParams:
             must be free of steps larger than the ridge (see :func:`~wirenet.ops.thin_ridge.thin_ridge`).
         isolated_sides: on how many sides: 1, so that a wire running a few pixels beside a rope's
             border answers (2, both sides, missed 6 of 16 such LtoR frames of one twin sequence);
-            the thin gap between two ropes has steps on both sides and still does not.
+            the thin gap between two ropes has steps on both sides and still does not. It applies
+            where the surround reaches at least 3 px past the guard (images 3000 px wide and
+            more); in smaller images such a border lies inside the guard, and one side only lets
+            more clutter vote (880 against 890 of 1,298 twin frames at 1000 x 750).
         point_snr: a ridge point votes when its response exceeds this many noise units.
         saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
         max_tilt: largest ``|dx/dy|`` of the wire in the undistorted frame (0.035 is 2 degrees
@@ -94,7 +97,9 @@ class PlumbParams:
             response forgives none, so that faint ridges in noise give no points at all).
         line_quarter_share: and no quarter of the height may hold more than this share of the
             line's sum, and at most one quarter may be against it: a wire answers along the height
-            (fading, perhaps), a crack, a cable's end or a glare streak over part of it.
+            (fading, perhaps), a crack, a cable's end or a glare streak over part of it. Measured on
+            480 rendered twin frames without a wire: the lines reaching ``line_z_min`` (rope gaps)
+            put 0.94-1.0 of their sum in one quarter; fading wires that 0.65 rejected, 0.69-0.74.
         line_top_share: nor may the quarter of the height's bands (of 8 block rows) with the
             largest parts, wherever they are: a crack across a quarter's border.
     """
@@ -115,7 +120,7 @@ class PlumbParams:
     window_z_min: float = 5.0
     line_z_min: float | None = 16.0
     line_tolerance: float = 3.0
-    line_quarter_share: float = 0.65
+    line_quarter_share: float = 0.8
     line_top_share: float = 0.7
 
 
@@ -187,8 +192,10 @@ def _isolation(width: int, params: PlumbParams) -> int:
 
 def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, signed: bool = False) -> torch.Tensor:
     """:func:`~wirenet.ops.thin_ridge.thin_ridge` of row blocks with the detector's guard and isolation."""
-    return thin_ridge(means, guard=params.guard, isolation=_isolation(means.shape[-1], params),
-                      isolated_sides=params.isolated_sides, tolerance=tolerance, signed=signed)
+    isolation = _isolation(means.shape[-1], params)
+    sides = params.isolated_sides if isolation - params.guard >= 3 else 2
+    return thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
+                      tolerance=tolerance, signed=signed)
 
 
 def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
