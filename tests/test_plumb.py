@@ -237,3 +237,15 @@ def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, si
     params = PlumbParams()
     expected = thin_ridge(means, guard=params.guard, isolation=_isolation(width, params), isolated_sides=sides)
     assert torch.equal(_ridge_response(means, params), expected)
+
+
+@pytest.mark.parametrize("seed, view, session", [(143, "RtoL", 2), (137, "LtoL", 4)])
+def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, session):
+    # twin frames without a wire whose best line reaches z 8-10 with ridge points in 7 of 187 blocks
+    # (every wire the votes found on the twins measured had 13 or more)
+    image, _ = render_frame(view, session, 200, seed=seed, with_wire=False)
+    tensor = torch.from_numpy(image)[None, None]
+    camera = view_camera(view)
+    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03))
+    assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
+    assert not bool(plumb_line(tensor, camera)["found"][0])

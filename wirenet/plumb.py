@@ -74,7 +74,9 @@ class PlumbParams:
             of camera roll).
         z_min: the line's votes must stand this many standard deviations above the rest of the
             frame's vote profile.
-        support_min: and the fraction of blocks along the line holding a ridge point must be at least this.
+        support_min: and the fraction of blocks along the line holding a ridge point must be at least
+            this (the 1,454 wires the votes found on the twins measured had 0.07 or more; lines of
+            scattered noise points just over ``z_min``, 0.037).
         support_quarter_share: and no quarter of the height may hold more than this share of
             those blocks: a wire spans the frame (fading, perhaps), while the thin gap where two
             ropes nearly touch, the line most often taken for a wire in LtoR, is a ridge over a
@@ -88,6 +90,8 @@ class PlumbParams:
         segment_saturation: see ``segments``.
         window_z_min: ``z_min`` for a line looked for in a given window of x (see
             :func:`plumb_line_from_blocks`), e.g. a few pixels around the wire of the frame before.
+        window_support_min: and ``support_min`` there: a faint wire where the last one was may
+            hold ridge points in only a few blocks.
         line_z_min: the second look, for a frame where the votes found no wire: the signed
             thin-ridge response summed along every candidate line over the whole height
             (:func:`line_sum_look`), in robust standard deviations of that profile; a line at
@@ -112,12 +116,13 @@ class PlumbParams:
     saturation_snr: float = 6.0
     max_tilt: float = 0.035
     z_min: float = 8.0
-    support_min: float = 0.03
+    support_min: float = 0.05
     support_quarter_share: float = 0.9
     refine_halfwidth: float = 1.5
     segments: int = 8
     segment_saturation: float = 0.05
     window_z_min: float = 5.0
+    window_support_min: float = 0.03
     line_z_min: float | None = 16.0
     line_tolerance: float = 3.0
     line_quarter_share: float = 0.8
@@ -314,6 +319,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     profile[:, :pad] = 0  # the wire crosses the middle row inside the frame
     profile[:, pad + width:] = 0
     z_min = torch.full((batch,), params.z_min, device=device)
+    support_min = torch.full((batch,), params.support_min, device=device)
     search = profile
     if window is not None:
         window = window.to(device)
@@ -322,6 +328,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         outside = (offsets < window[:, :1].floor()) | (offsets > window[:, 1:].ceil())
         search = torch.where(bounded[:, None] & outside, torch.full_like(profile, -1.0), profile)
         z_min = torch.where(bounded, torch.full_like(z_min, params.window_z_min), z_min)
+        support_min = torch.where(bounded, torch.full_like(support_min, params.window_support_min), support_min)
     peak_value, peak_bin = search.max(dim=1)
     offsets = torch.arange(bins, device=device)[None, :]
     away = (offsets - peak_bin[:, None]).abs() > 10  # the rest of the profile, the line's surroundings excluded
@@ -347,7 +354,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     x_mid = torch.stack(xs)
     tilt = torch.stack(ts)
     support_t = torch.stack(support)
-    found = ((z >= z_min) & (support_t >= params.support_min) & (torch.stack(share) <= params.support_quarter_share)
+    found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & torch.isfinite(x_mid))
     again = ~found
     if window is not None:
