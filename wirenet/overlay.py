@@ -131,7 +131,7 @@ def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, vie
 def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
     import torch
 
-    from wirenet.plumb import PlumbParams, _ridge_response, plumb_line
+    from wirenet.plumb import PlumbParams, _block_size, _ridge_response, plumb_line, row_blocks
 
     params = PlumbParams()
     tensor = torch.from_numpy(np.ascontiguousarray(image))[None, None]
@@ -140,9 +140,8 @@ def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
         # The ridge points plumb_line votes with (the same block means, response and noise scale),
         # without its sub-pixel placement and band capping: an illustration of its evidence.
         height, width = image.shape
-        block = max(1, round(params.block_rows * width / 4000))
-        blocks = height // block
-        y = tensor.float()[:, :, :blocks * block].reshape(1, 1, blocks, block, width).mean(dim=3)
+        y = row_blocks(tensor, params=params)
+        block = _block_size(width, params)
         response = _ridge_response(y, params)[0, 0]
         laplace = y[0, 0, :, 1:-1] - 0.5 * (y[0, 0, :, :-2] + y[0, 0, :, 2:])
         noise = float(1.4826 * laplace.abs().median().clamp_min(1e-3))

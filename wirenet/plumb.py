@@ -198,6 +198,7 @@ def _isolation(width: int, params: PlumbParams) -> int:
 def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, signed: bool = False) -> torch.Tensor:
     """:func:`~wirenet.ops.thin_ridge.thin_ridge` of row blocks with the detector's guard and isolation."""
     isolation = _isolation(means.shape[-1], params)
+    # one quiet side only where the surround is 3 px or more: narrower, it adds clutter and no wires
     sides = params.isolated_sides if isolation - params.guard >= 3 else 2
     return thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
                       tolerance=tolerance, signed=signed)
