@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from budget import examples
 from wirenet import paper, reference, synth
-from wirenet.ops.hough_probabilistic import HoughLinesProbabilistic, hough_lines_probabilistic, opencv_visit_order
+from wirenet.ops.hough_probabilistic import (HoughLinesProbabilistic, _edge_points, hough_lines_probabilistic,
+                                            opencv_visit_order)
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -72,22 +73,48 @@ def test_equals_opencv_on_random_maps(case, as_float):
     _assert_equal_to_opencv(maps, as_float=as_float, **options)
 
 
-def test_visiting_order_is_opencvs():
-    """Isolated points in distinct columns, threshold 1: cv2 emits one point segment per visit, so
-    its output order is its visiting order."""
-    rng = np.random.default_rng(3)
-    count = 300
-    columns = rng.permutation(600)[:count] * 2
+def _opencv_visiting_order(count: int, seed: int) -> list[int]:
+    """cv2's visiting order of ``count`` points: isolated points in distinct columns at threshold 1
+    make cv2 emit one point segment per visit, so its output order is its visiting order."""
+    rng = np.random.default_rng(seed)
+    width = 4 * count
+    columns = rng.permutation(width // 2)[:count] * 2
     rows = rng.integers(0, 40, count)
-    edges = np.zeros((40, 1200), np.uint8)
+    edges = np.zeros((40, width), np.uint8)
     edges[rows, columns] = 255
     listed = np.flatnonzero(edges.ravel())  # row-major, as OpenCV lists them
     visited = _reference_opencv_hough_lines_p(edges, threshold=1)
     assert len(visited) == count and (visited[:, 0] == visited[:, 2]).all() and (visited[:, 1] == visited[:, 3]).all()
-    expected = [int(np.flatnonzero(listed == y * 1200 + x)[0]) for x, y in visited[:, :2]]
-    assert opencv_visit_order(count).tolist() == expected
-    assert sorted(expected) == list(range(count))
+    position = {int(p): k for k, p in enumerate(listed)}
+    return [position[int(y) * width + int(x)] for x, y in visited[:, :2]]
+
+
+def test_visiting_order_is_opencvs():
+    # in an order that makes the cached generator outputs grow, then serve a shorter count
+    for count, seed in ((300, 3), (2500, 4), (7, 5), (1, 6)):
+        expected = _opencv_visiting_order(count, seed)
+        assert sorted(expected) == list(range(count))
+        assert opencv_visit_order(count).tolist() == expected
     assert opencv_visit_order(0).tolist() == []
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(height=st.integers(1, 40), width=st.integers(1, 41), density=st.sampled_from([0.0, 0.01, 0.3, 1.0]),
+       dtype=st.sampled_from([torch.bool, torch.uint8, torch.int16, torch.int32, torch.float32, torch.float64]),
+       offset=st.integers(0, 3), seed=st.integers(0, 2**32 - 1))
+def test_edge_points_are_the_nonzero_pixels_in_row_major_order(height, width, density, dtype, offset, seed):
+    """The word-at-a-time scan against torch.nonzero, on any dtype, odd sizes and views at odd
+    offsets (which take the plain path), with -0.0 and NaN among the floats."""
+    rng = np.random.default_rng(seed)
+    values = (rng.random(offset + height * width) < density) * rng.choice([1.0, 255.0, -3.0, np.nan], offset + height * width)
+    if dtype.is_floating_point:
+        values[rng.random(values.shape) < 0.2] = -0.0
+    else:
+        values = np.nan_to_num(values, nan=7.0)
+    flat = torch.from_numpy(values).to(dtype)
+    edge = flat[offset:].view(height, width)
+    expected = torch.nonzero(edge.reshape(-1) != 0, as_tuple=True)[0]
+    assert torch.equal(_edge_points(edge), expected)
 
 
 @pytest.mark.parametrize("name", ["camera", "coins", "text", "astronaut", "page"])

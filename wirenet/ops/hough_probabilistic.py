@@ -68,6 +68,24 @@ def _grid(height: int, width: int, rho: float, theta: float, device: torch.devic
                  torch.tensor(sin, dtype=torch.float32, device=device))
 
 
+#: The generator's outputs ``next()``, in order: they do not depend on the count, so they are
+#: drawn once per process and extended when a larger edge map needs more.
+_DRAWS = np.zeros(0, np.uint64)
+_STATE = (1 << 64) - 1
+
+
+def _generator_outputs(count: int) -> np.ndarray:
+    global _DRAWS, _STATE
+    if _DRAWS.size < count:
+        more = [0] * (max(count, 2 * _DRAWS.size) - _DRAWS.size)
+        state, multiplier, low32 = _STATE, _RNG_MULTIPLIER, _LOW32
+        for k in range(len(more)):
+            state = (state & low32) * multiplier + (state >> 32)
+            more[k] = state & low32
+        _DRAWS, _STATE = np.concatenate([_DRAWS, np.asarray(more, np.uint64)]), state
+    return _DRAWS[:count]
+
+
 def opencv_visit_order(count: int) -> torch.Tensor:
     """The order in which ``cv2.HoughLinesP`` visits ``count`` edge points.
 
@@ -85,16 +103,13 @@ def opencv_visit_order(count: int) -> torch.Tensor:
     """
     if isinstance(count, bool) or not isinstance(count, int) or count < 0:
         raise ValueError(f"count must be an integer >= 0, got {count!r}")
+    drawn = (_generator_outputs(count) % np.arange(count, 0, -1, dtype=np.uint64)).tolist()
     remaining = list(range(count))
     order = [0] * count
-    state = (1 << 64) - 1
-    multiplier, low32 = _RNG_MULTIPLIER, _LOW32
-    for k in range(count):
-        n = count - k
-        state = (state & low32) * multiplier + (state >> 32)
-        drawn = (state & low32) % n
-        order[k] = remaining[drawn]
-        remaining[drawn] = remaining[n - 1]
+    last = count - 1
+    for k, index in enumerate(drawn):  # the moves are sequential; this loop is all that is left
+        order[k] = remaining[index]
+        remaining[index] = remaining[last - k]
     return torch.tensor(order, dtype=torch.long)
 
 
@@ -172,32 +187,61 @@ def _interference_bound(walks: _Walks, events: torch.Tensor, pixel: torch.Tensor
     return bound
 
 
-def _live_pairs(order: torch.Tensor, cells, num_angle: int, num_cells: int, threshold: int):
+def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int, num_cells: int,
+                threshold: int):
     """The (point, angle) votes that can matter, by visiting order and then angle.
 
     A cell whose votes from all the edge points stay below ``threshold`` never starts a walk (a
     walk needs ``threshold`` votes, and votes are only ever a subset of them less removals), so
     its votes need not be counted. Returns the points with at least one such vote (indices into
     ``order``), and per vote its point (an index into those), its angle and its flat cell.
+
+    ``points`` are the edge pixels in row-major order, ``order`` the same pixels in visiting
+    order; ``cells(pixels, angles)`` gives the ``(len(angles), len(pixels))`` flat cells.
     """
     device = order.device
     step = max(1, _PAIRS_PER_CHUNK // num_angle)
     count = order.numel()
-    cached = cells(order) if count <= step else None
-    total = torch.zeros(num_cells, dtype=torch.int32, device=device)
+    all_angles = torch.arange(num_angle, device=device)
+    # The totals do not depend on the order: counted angle by angle over row-major points, each
+    # angle's votes stay in its own row of the accumulator, which keeps the counting in cache.
+    total = torch.zeros(num_cells, dtype=torch.long, device=device)
     for start in range(0, count, step):
-        c = cached if cached is not None else cells(order[start:start + step])
-        total.index_add_(0, c.flatten(), torch.ones(c.numel(), dtype=torch.int32, device=device))
+        total += torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
+    hot = total >= threshold
+    hot_angles = torch.nonzero(hot.view(num_angle, -1).any(dim=1), as_tuple=True)[0]
+    if hot_angles.numel() == 0:
+        empty = torch.zeros(0, dtype=torch.long, device=device)
+        return empty, empty, empty, empty
+    # Only the angles with a cell that can reach the threshold are voted again, in visiting order.
+    step = max(1, _PAIRS_PER_CHUNK // hot_angles.numel())
     point, angle, cell = [], [], []
     for start in range(0, count, step):
-        c = cached if cached is not None else cells(order[start:start + step])
-        p, n = torch.nonzero(total.take(c) >= threshold, as_tuple=True)
+        c = cells(order[start:start + step], hot_angles).t().contiguous().long()  # (points, hot angles)
+        p, n = torch.nonzero(hot.take(c), as_tuple=True)
         point.append(p + start)
-        angle.append(n)
+        angle.append(hot_angles[n])
         cell.append(c[p, n])
     point, angle, cell = torch.cat(point), torch.cat(angle), torch.cat(cell)
     live, rank = torch.unique_consecutive(point, return_inverse=True)
     return live, rank, angle, cell
+
+
+def _edge_points(edge: torch.Tensor) -> torch.Tensor:
+    """Row-major flat indices of the non-zero pixels of ``edge`` (``(H, W)``, any real dtype).
+
+    Edge maps are sparse: the pixels are read 8 bytes at a time, and only the words with a bit
+    set are looked at pixel by pixel (a word of zero bits holds zeros, -0.0 is checked exactly).
+    """
+    flat = edge.reshape(-1)
+    if flat.dtype == torch.bool:
+        flat = flat.view(torch.uint8)
+    per_word = 8 // flat.element_size()
+    if per_word < 2 or flat.numel() % per_word or flat.storage_offset() % per_word:
+        return torch.nonzero(flat != 0, as_tuple=True)[0]
+    words = torch.nonzero(flat.view(torch.int64), as_tuple=True)[0]
+    row, column = torch.nonzero(flat.view(-1, per_word)[words] != 0, as_tuple=True)
+    return words[row] * per_word + column
 
 
 def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length: int,
@@ -206,8 +250,9 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     height, width = edge.shape
     device = edge.device
     empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
-    mask = (edge != 0).flatten()
-    points = torch.nonzero(mask, as_tuple=True)[0]
+    points = _edge_points(edge)
+    mask = torch.zeros(height * width, dtype=torch.bool, device=device)
+    mask[points] = True
     count = points.numel()
     if count == 0:
         return empty
@@ -216,15 +261,16 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     # flat accumulator index of angle n's row plus the offset of rho = 0
     row_base = (torch.arange(num_angle, device=device) * num_rho + (num_rho - 1) // 2).to(torch.int32)
 
-    def cells(flat_pixels: torch.Tensor) -> torch.Tensor:
-        # OpenCV's float32 vote: cvRound(x * cos_n + y * sin_n), two rounded products and a rounded sum
-        xf = (flat_pixels % width).to(torch.float32)[:, None]
-        yf = (flat_pixels // width).to(torch.float32)[:, None]
-        position = xf * grid.tab_cos
-        position += yf * grid.tab_sin
-        return torch.round_(position).to(torch.int32).add_(row_base).long()
+    def cells(flat_pixels: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
+        # OpenCV's float32 vote: cvRound(x * cos_n + y * sin_n), two rounded products and a rounded
+        # sum; (angles, pixels) int32
+        xf = (flat_pixels % width).to(torch.float32)[None, :]
+        yf = (flat_pixels // width).to(torch.float32)[None, :]
+        position = grid.tab_cos[angles, None] * xf
+        position += grid.tab_sin[angles, None] * yf
+        return torch.round_(position).to(torch.int32).add_(row_base[angles, None])
 
-    live, pair_rank, pair_angle, pair_cell = _live_pairs(order, cells, num_angle, num_angle * num_rho,
+    live, pair_rank, pair_angle, pair_cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho,
                                                          max(threshold, 1))
     num_live = live.numel()
     if num_live == 0:
