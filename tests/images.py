@@ -29,10 +29,13 @@ def photographs() -> dict[str, np.ndarray]:
             "astronaut": astronaut, "text": skimage.data.text()}
 
 
-def assert_exact(outputs: dict[str, torch.Tensor], expected: np.ndarray, batch: torch.Tensor) -> None:
-    """Each named output is float32 of the batch's shape, integer-valued, and equal to ``expected``."""
+def assert_exact(outputs: dict[str, torch.Tensor], expected: np.ndarray, batch: torch.Tensor,
+                 uint8_outputs: tuple[str, ...] = ()) -> None:
+    """Each named output is float32 (uint8 for those named in ``uint8_outputs``) of the batch's
+    shape, integer-valued, and equal to ``expected``."""
     for name, out in outputs.items():
-        assert out.dtype == torch.float32 and out.shape == batch.shape, name
+        dtype = torch.uint8 if name in uint8_outputs else torch.float32
+        assert out.dtype == dtype and out.shape == batch.shape, f"{name}: {out.dtype} {tuple(out.shape)}"
         assert torch.equal(out, out.round()), f"{name}: exact mode returned non-integers"
         got = out.squeeze(1).to(torch.uint8).numpy()
         differing = int((got != expected).sum())

@@ -77,12 +77,12 @@ def _grey(name: str) -> np.ndarray:
     return np.ascontiguousarray(img)
 
 
-def _check_against_opencv(images, low, high, *, dtype=torch.uint8, device="cpu", **options):
+def _check_against_opencv(images, low, high, *, dtype=torch.uint8, device="cpu", edge_dtype=None, **options):
     """Run :func:`canny` and :class:`Canny` on one batch and compare every image with cv2."""
     batch = torch.from_numpy(np.stack(images))[:, None].to(device=device, dtype=dtype)
-    out_fn = canny(batch, low, high, **options)
-    out_mod = Canny(low, high, learnable=False, **options)(batch)
-    expected_dtype = dtype if dtype.is_floating_point else torch.float32
+    out_fn = canny(batch, low, high, dtype=edge_dtype, **options)
+    out_mod = Canny(low, high, learnable=False, **options)(batch, dtype=edge_dtype)
+    expected_dtype = edge_dtype or (dtype if dtype.is_floating_point else torch.float32)
     for out in (out_fn, out_mod):
         assert out.shape == batch.shape and out.dtype == expected_dtype
         for b, img in enumerate(images):
@@ -105,12 +105,12 @@ _thresholds = st.one_of(st.floats(0, 600, allow_nan=False), st.integers(0, 600).
 
 @settings(max_examples=examples(60), deadline=None)
 @given(img=_images(), t1=_thresholds, t2=_thresholds, aperture=st.sampled_from([3, 5, 7]),
-       scale=st.sampled_from([1, 16]), l2=st.booleans())
-def test_parity_random_images(img, t1, t2, aperture, scale, l2):
+       scale=st.sampled_from([1, 16]), l2=st.booleans(), edge_dtype=st.sampled_from([None, torch.uint8]))
+def test_parity_random_images(img, t1, t2, aperture, scale, l2, edge_dtype):
     # aperture 7 divides the thresholds by 16: scale them up half of the time to keep them useful
     if aperture == 7:
         t1, t2 = t1 * scale, t2 * scale
-    _check_against_opencv([img], t1, t2, aperture_size=aperture, l2_gradient=l2)
+    _check_against_opencv([img], t1, t2, aperture_size=aperture, l2_gradient=l2, edge_dtype=edge_dtype)
 
 
 @settings(max_examples=examples(15), deadline=None)
@@ -511,6 +511,17 @@ def test_module_is_a_thin_wrapper_and_learns():
 def test_bad_input_is_refused_clearly(bad, kwargs, exc, match):
     with pytest.raises(exc, match=match):
         canny(bad, 1, 100, **kwargs)
+
+
+def test_uint8_edges_are_refused_where_they_cannot_carry_gradients():
+    img = torch.zeros(1, 1, 8, 8)
+    assert canny(img, 1, 100, dtype=torch.uint8).dtype == torch.uint8
+    with pytest.raises(ValueError, match="dtype.*with gradients"):
+        canny(img.requires_grad_(), 1, 100, dtype=torch.uint8)
+    with pytest.raises(ValueError, match="dtype"):
+        canny(torch.zeros(1, 1, 8, 8), 1, 100, dtype=torch.uint8, soft=True)
+    with pytest.raises(ValueError, match="dtype"):
+        canny(torch.zeros(1, 1, 8, 8), 1, 100, dtype=torch.int16)
 
 
 def test_bad_thresholds_are_refused_clearly():

@@ -43,8 +43,11 @@ def _assert_matches_opencv(images: np.ndarray, kernel: np.ndarray, anchor=None) 
         "uint8": filter2d(batch, torch.from_numpy(kernel), anchor=anchor),
         "float32": filter2d(batch.float(), torch.from_numpy(kernel).double(), anchor=anchor),
         "module": Filter2D(torch.from_numpy(kernel), anchor=anchor, learnable=False)(batch),
+        "uint8 out": filter2d(batch, torch.from_numpy(kernel), anchor=anchor, dtype=torch.uint8),
+        "module, uint8 out": Filter2D(torch.from_numpy(kernel), anchor=anchor, learnable=False)(batch,
+                                                                                              dtype=torch.uint8),
     }
-    assert_exact(outputs, expected, batch)
+    assert_exact(outputs, expected, batch, uint8_outputs=("uint8 out", "module, uint8 out"))
 
 
 
@@ -326,6 +329,10 @@ def test_modules_hold_their_parameters():
         (lambda: filter2d(torch.zeros(1, 1, 3, 3), torch.ones(3, 3), anchor=5), TypeError, "anchor"),
         (lambda: sharpen(torch.zeros(1, 1, 3, 3), float("nan")), ValueError, "amount"),
         (lambda: sharpen(torch.zeros(1, 1, 3, 3), torch.ones(2)), ValueError, "amount"),
+        (lambda: filter2d(torch.zeros(1, 1, 3, 3), SHARPEN.tolist(), dtype=torch.float16), ValueError, "dtype"),
+        (lambda: emboss(torch.zeros(1, 1, 3, 3), exact=False, dtype=torch.uint8), ValueError, "dtype"),
+        (lambda: sharpen(torch.zeros(1, 1, 3, 3), torch.tensor(1.0, requires_grad=True), dtype=torch.uint8),
+         ValueError, "dtype.*with gradients"),
     ],
 )
 def test_bad_input_raises_clear_errors(call, error, match):

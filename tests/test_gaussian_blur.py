@@ -41,8 +41,10 @@ def _assert_matches_opencv(images: np.ndarray, ksize, sigma: float = 0.0, sigma_
         "uint8": gaussian_blur(batch, ksize, sigma, sigma_y=sy),
         "float32": gaussian_blur(batch.float(), ksize, torch.tensor(sigma), sigma_y=sy),
         "module": GaussianBlur(ksize, sigma, sigma_y=sy, learnable=False)(batch),
+        "uint8 out": gaussian_blur(batch, ksize, sigma, sigma_y=sy, dtype=torch.uint8),
+        "module, uint8 out": GaussianBlur(ksize, sigma, sigma_y=sy, learnable=False)(batch, dtype=torch.uint8),
     }
-    assert_exact(outputs, expected, batch)
+    assert_exact(outputs, expected, batch, uint8_outputs=("uint8 out", "module, uint8 out"))
 
 
 
@@ -268,6 +270,10 @@ def test_module_learns_log_sigma():
         (lambda: gaussian_blur(torch.zeros(1, 1, 3, 3), 5, torch.ones(2)), ValueError, "one-element"),
         (lambda: gaussian_blur(torch.zeros(1, 1, 3, 3), 5, "wide"), TypeError, "sigma"),
         (lambda: GaussianBlur(0), ValueError, "sigma"),
+        (lambda: gaussian_blur(torch.zeros(1, 1, 3, 3), 5, dtype=torch.int16), ValueError, "dtype"),
+        (lambda: gaussian_blur(torch.zeros(1, 1, 3, 3), 5, exact=False, dtype=torch.uint8), ValueError, "dtype"),
+        (lambda: gaussian_blur(torch.zeros(1, 1, 3, 3), 5, torch.tensor(1.0, requires_grad=True), dtype=torch.uint8),
+         ValueError, "dtype.*with gradients"),
     ],
 )
 def test_bad_input_raises_clear_errors(call, error, match):

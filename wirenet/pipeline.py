@@ -122,8 +122,9 @@ class WidthScaledHighPass(nn.Module):
 class PaperFrontEnd(nn.Module):
     """The paper's steps 1-3: undistort, (crop the valid region,) pre-process, Canny.
 
-    Raw ``(B, 1, H, W)`` 8-bit images in, ``(B, 1, H, W)`` Canny edge maps (0/255) out; outside
-    the valid region of a cropping camera the map is 0. Each stage is the torch op that equals
+    Raw ``(B, 1, H, W)`` 8-bit images in, ``(B, 1, H, W)`` Canny edge maps (0/255) out: uint8
+    without gradients, float32 when they are tracked; outside the valid region of a cropping
+    camera the map is 0. Each stage is the torch op that equals
     OpenCV bit for bit, so the edge map is ``cv2.Canny``'s on the reference's pre-processed image.
 
     Args:
@@ -182,19 +183,18 @@ class PaperFrontEnd(nn.Module):
         hard = not torch.is_grad_enabled() or not (
             images.requires_grad or any(p.requires_grad for p in self.parameters()))
 
-        def handover(x: torch.Tensor) -> torch.Tensor:
-            return x.to(torch.uint8) if hard else x
-
-        x = self.undistort(images, dtype=torch.uint8 if hard and self.undistort.exact else None)
+        u8 = torch.uint8 if hard else None
+        x = self.undistort(images, dtype=u8 if self.undistort.exact else None)
         x0, y0, w, h = _roi(self.camera.for_image(width, height), self.params.crop_roi, width, height)
         x = x[..., y0:y0 + h, x0:x0 + w]
         if self.blur is not None:
-            x = handover(self.blur(x))
+            x = self.blur(x, dtype=u8)
         if self.filter is not None:
-            x = handover(self.filter(x))
+            x = self.filter(x, dtype=u8)
         if self.highpass is not None:
-            x = handover(self.highpass(x, width))
-        edges = self.canny(x)
+            x = self.highpass(x, width)
+            x = x.to(torch.uint8) if hard else x
+        edges = self.canny(x, dtype=u8)
         if (w, h) == (width, height):
             return edges
         return torch.nn.functional.pad(edges, (x0, width - x0 - w, y0, height - y0 - h))

@@ -6,7 +6,7 @@ import math
 
 import torch
 
-__all__ = ["check_image_batch", "check_8bit_values", "as_bchw", "restore_layout"]
+__all__ = ["check_image_batch", "check_8bit_values", "output_dtype", "as_bchw", "restore_layout"]
 
 
 def check_image_batch(image: torch.Tensor, name: str = "image", *, allow_nan: bool = False) -> None:
@@ -39,6 +39,19 @@ def check_8bit_values(image: torch.Tensor, name: str = "image") -> None:
     lo, hi = image.min().item(), image.max().item()
     if lo < 0 or hi > 255:
         raise ValueError(f"{name}: exact mode needs 8-bit values in [0, 255]; got range [{lo}, {hi}]")
+
+
+def output_dtype(image: torch.Tensor, dtype: torch.dtype | None, *, exact: bool, wants_grad: bool) -> torch.dtype:
+    """The dtype an 8-bit op returns: float32 (or the input's floating dtype) by default, or
+    ``torch.uint8`` on request where the values are exact 8-bit integers and carry no gradient
+    (the exact forward without autograd): a quarter of the memory to write and read back."""
+    default = image.dtype if image.is_floating_point() else torch.float32
+    if dtype is None or dtype == default:
+        return default
+    if dtype != torch.uint8 or not exact or wants_grad:
+        raise ValueError(f"dtype must be None, {default} or (exact mode, without gradients) torch.uint8, got {dtype}"
+                         + (" with gradients tracked" if dtype == torch.uint8 and wants_grad else ""))
+    return dtype
 
 
 def as_bchw(src: torch.Tensor, name: str = "src") -> tuple[torch.Tensor, bool]:

@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from wirenet.ops._checks import check_8bit_values, check_image_batch
+from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 
 __all__ = ["sobel", "gradient_magnitude", "non_max_suppression", "hysteresis", "canny", "Canny"]
 
@@ -805,6 +805,7 @@ def canny(
     soft: bool = False,
     soft_iterations: int = 8,
     use_compile: bool | None = None,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     """Canny edges, equal to ``cv2.Canny(img, low, high, aperture_size, l2_gradient)`` on 8-bit input.
 
@@ -832,10 +833,13 @@ def canny(
         soft_iterations: propagation steps of the soft hysteresis.
         use_compile: use the ``torch.compile`` dense kernel: ``None`` picks it for images of
             1 Mpx and more when the compiler works (falling back to eager otherwise).
+        dtype: the edge map's dtype: ``None`` for float32 (or the input's floating dtype), or
+            ``torch.uint8`` in exact mode without gradients (a quarter of the memory, for a
+            consumer that only reads which pixels are edges).
 
     Returns:
-        ``(B, 1, H, W)`` float32 (or the input's floating dtype) edge map on the 0-255 scale:
-        exactly 0 or 255 in exact mode, ``255 * probability`` in soft mode.
+        ``(B, 1, H, W)`` float32 (or ``dtype``) edge map on the 0-255 scale: exactly 0 or 255
+        in exact mode, ``255 * probability`` in soft mode.
 
     Notes:
         OpenCV's rule, verified against the installed cv2 (5.1): thresholds swapped if
@@ -881,7 +885,9 @@ def canny(
         raise ValueError(f"soft_iterations must be a non-negative int, got {soft_iterations!r}")
     batch = image.shape[0]
     lo, hi = _thresholds(low, high, batch, image.device)
-    out_dtype = _float_dtype(image)
+    wants_grad = torch.is_grad_enabled() and (
+        image.requires_grad or any(isinstance(t, torch.Tensor) and t.requires_grad for t in (low, high)))
+    out_dtype = output_dtype(image, dtype, exact=exact and not soft, wants_grad=wants_grad)
     eps = 1e-6
     if soft or not exact:
         x = image.to(out_dtype)
@@ -892,8 +898,6 @@ def canny(
     check_8bit_values(image)
     with torch.no_grad():
         out = _canny_exact(image, lo, hi, aperture_size, l2_gradient, use_compile, out_dtype)
-    wants_grad = torch.is_grad_enabled() and (
-        image.requires_grad or any(isinstance(t, torch.Tensor) and t.requires_grad for t in (low, high)))
     if wants_grad:
         x = image.to(out_dtype)
         low_t, high_t = _threshold_view(low, batch, x), _threshold_view(high, batch, x)
@@ -943,11 +947,11 @@ class Canny(nn.Module):
         self.soft = bool(soft)
         self.soft_iterations = int(soft_iterations)
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
         return canny(image, self.low, self.high, aperture_size=self.aperture_size,
                      l2_gradient=self.l2_gradient, exact=self.exact, temperature=self.temperature,
                      relative_temperature=self.relative_temperature, soft=self.soft,
-                     soft_iterations=self.soft_iterations)
+                     soft_iterations=self.soft_iterations, dtype=dtype)
 
     def extra_repr(self) -> str:
         return (f"low={self.low.item():g}, high={self.high.item():g}, aperture_size={self.aperture_size}, "

@@ -13,7 +13,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wirenet import paper
-from wirenet.ops._checks import check_8bit_values, check_image_batch
+from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 
 __all__ = ["filter2d", "sharpen", "emboss", "Filter2D", "Sharpen", "Emboss", "LAPLACIAN_4"]
 
@@ -40,6 +40,7 @@ def filter2d(
     *,
     anchor: tuple[int, int] | None = None,
     exact: bool = True,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     r"""Correlate each image with a 2-D kernel, as ``cv2.filter2D(src, -1, kernel, anchor=anchor)``.
 
@@ -56,10 +57,12 @@ def filter2d(
             result, gradients flow through the plain float correlation (straight-through rounding
             and saturation). ``exact=False`` returns that float correlation itself: no rounding,
             no saturation, any real input values.
+        dtype: ``None`` for the float dtype below, or ``torch.uint8`` in exact mode without
+            gradients (cv2's own output type: a quarter of the memory to write).
 
     Returns:
-        ``(B, 1, H, W)``, float32 (or the input's floating dtype). In exact mode the values are
-        integers in ``[0, 255]`` and ``out.to(torch.uint8)`` equals cv2's output.
+        ``(B, 1, H, W)``, float32 (or the input's floating dtype, or ``dtype``). In exact mode the
+        values are integers in ``[0, 255]`` and ``out.to(torch.uint8)`` equals cv2's output.
 
     Raises:
         TypeError, ValueError: bad image (see :mod:`wirenet.ops._checks`), a kernel that is not a
@@ -104,7 +107,8 @@ def filter2d(
     kernel = _as_kernel(kernel, image.device)
     kh, kw = kernel.shape
     ax, ay = _normalize_anchor(anchor, kw, kh)
-    out_dtype = image.dtype if image.is_floating_point() else torch.float32
+    needs_grad = torch.is_grad_enabled() and (image.requires_grad or kernel.requires_grad)
+    out_dtype = output_dtype(image, dtype, exact=exact, wants_grad=needs_grad)
     pads = (ay, kh - 1 - ay, ax, kw - 1 - ax)  # top, bottom, left, right
 
     if not exact:
@@ -112,8 +116,8 @@ def filter2d(
 
     check_8bit_values(image)
     with torch.no_grad():
-        hard = _correlate_opencv_8u(image, kernel, pads).to(out_dtype)
-    if not (torch.is_grad_enabled() and (image.requires_grad or kernel.requires_grad)):
+        hard = _correlate_opencv_8u(image, kernel, pads, out_dtype)
+    if not needs_grad:
         return hard
     soft = _correlate_float(image, kernel, pads).to(out_dtype)
     # straight-through: the value is exactly ``hard`` (``soft + (hard - soft)`` can be off by an ulp),
@@ -121,7 +125,8 @@ def filter2d(
     return hard + (soft - soft.detach())
 
 
-def sharpen(image: torch.Tensor, amount: float | torch.Tensor = 1.0, *, exact: bool = True) -> torch.Tensor:
+def sharpen(image: torch.Tensor, amount: float | torch.Tensor = 1.0, *, exact: bool = True,
+            dtype: torch.dtype | None = None) -> torch.Tensor:
     r"""Sharpen with ``delta + amount * L``, ``L`` the 4-neighbour Laplacian :data:`LAPLACIAN_4`.
 
     ``amount = 1`` gives the paper's kernel ``[[0, -1, 0], [-1, 5, -1], [0, -1, 0]]``
@@ -131,6 +136,7 @@ def sharpen(image: torch.Tensor, amount: float | torch.Tensor = 1.0, *, exact: b
         image: ``(B, 1, H, W)`` images on the 0-255 scale, uint8 or floating.
         amount: finite number or 0-d / one-element tensor (may require grad).
         exact: as in :func:`filter2d` (cv2's uint8 result forward, straight-through backward).
+        dtype: as in :func:`filter2d`.
 
     Returns:
         ``(B, 1, H, W)``, float32 (or the input's floating dtype).
@@ -154,7 +160,7 @@ def sharpen(image: torch.Tensor, amount: float | torch.Tensor = 1.0, *, exact: b
     laplacian = torch.tensor(LAPLACIAN_4, dtype=torch.float64, device=device)
     delta = torch.zeros_like(laplacian)
     delta[1, 1] = 1.0
-    return filter2d(image, delta + amount * laplacian, exact=exact)
+    return filter2d(image, delta + amount * laplacian, exact=exact, dtype=dtype)
 
 
 def emboss(
@@ -162,23 +168,24 @@ def emboss(
     kernel: torch.Tensor | Sequence[Sequence[float]] = paper.EMBOSS_KERNEL,
     *,
     exact: bool = True,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     r"""Emboss: :func:`filter2d` with the paper's kernel ``[[-5, -4, 0], [-4, -2, 4], [0, 4, 5]]``.
 
     Args:
         image: ``(B, 1, H, W)`` images on the 0-255 scale, uint8 or floating.
         kernel: the emboss kernel, :data:`wirenet.paper.EMBOSS_KERNEL` by default.
-        exact: as in :func:`filter2d`.
+        exact, dtype: as in :func:`filter2d`.
 
     Returns:
-        ``(B, 1, H, W)``, float32 (or the input's floating dtype).
+        ``(B, 1, H, W)``, float32 (or the input's floating dtype, or ``dtype``).
 
     Example:
         >>> img = torch.randint(0, 256, (1, 1, 16, 16), dtype=torch.uint8)
         >>> emboss(img).shape
         torch.Size([1, 1, 16, 16])
     """
-    return filter2d(image, kernel, exact=exact)
+    return filter2d(image, kernel, exact=exact, dtype=dtype)
 
 
 class Filter2D(nn.Module):
@@ -208,8 +215,8 @@ class Filter2D(nn.Module):
         self.anchor = anchor
         self.exact = exact
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return filter2d(image, self.kernel, anchor=self.anchor, exact=self.exact)
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return filter2d(image, self.kernel, anchor=self.anchor, exact=self.exact, dtype=dtype)
 
     def extra_repr(self) -> str:
         return f"ksize={tuple(self.kernel.shape)}, anchor={self.anchor}, exact={self.exact}"
@@ -233,8 +240,8 @@ class Sharpen(nn.Module):
         self.amount = nn.Parameter(torch.tensor(float(amount), dtype=torch.float64))
         self.exact = exact
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return sharpen(image, self.amount, exact=self.exact)
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return sharpen(image, self.amount, exact=self.exact, dtype=dtype)
 
     def extra_repr(self) -> str:
         return f"amount={self.amount.item():.6g}, exact={self.exact}"
@@ -262,8 +269,8 @@ class Emboss(nn.Module):
             self.register_buffer("kernel", kernel)
         self.exact = exact
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return emboss(image, self.kernel, exact=self.exact)
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return emboss(image, self.kernel, exact=self.exact, dtype=dtype)
 
     def extra_repr(self) -> str:
         return f"ksize={tuple(self.kernel.shape)}, exact={self.exact}"
@@ -310,7 +317,7 @@ def _correlate_float(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[int,
     return F.conv2d(x, weight)
 
 
-def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[int, int, int, int]) -> torch.Tensor:
+def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[int, int, int, int], dtype: torch.dtype = torch.float32) -> torch.Tensor:
     """cv2's 8-bit ``filter2D`` result (integers in [0, 255]) as float32; see :func:`filter2d`."""
     top, bottom, left, right = pads
     height, width = image.shape[-2:]
@@ -318,11 +325,11 @@ def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[
     k32 = kernel.detach().to("cpu", torch.float32)
     taps = [(i, j, float(v)) for (i, j), v in zip(_indices(k32.shape), k32.flatten().tolist()) if v != 0.0]
     if not taps:
-        return torch.zeros(image.shape, dtype=torch.float32, device=image.device)
+        return torch.zeros(image.shape, dtype=dtype, device=image.device)
     if _float32_exact(taps):
         if kh * kw <= _COMPILE_MAX_TAPS and use_compiled(image):
             xpad = pad_reflect101(image.to(torch.uint8), top, bottom, left, right)
-            out = _FILTER2D_8U_COMPILED(xpad, k32.to(image.device), height, width)
+            out = _FILTER2D_8U_COMPILED(xpad, k32.to(image.device), height, width, dtype)
             if out is not None:
                 return out
         x = pad_reflect101(image.to(torch.float32), top, bottom, left, right)
@@ -336,7 +343,7 @@ def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[
         if split < width:
             acc[..., split:] = _chain_float32_unfused(x[..., split:], taps, height, width - split)
     # saturate_cast<uchar>: round half to even, then clamp (float32 inf saturates as well)
-    return acc.round_().clamp_(0, 255).to(torch.float32)
+    return acc.round_().clamp_(0, 255).to(dtype)
 
 
 def shifted_sum(x: torch.Tensor, taps: list[tuple[int, int, float]], height: int, width: int) -> torch.Tensor:
@@ -352,7 +359,8 @@ def shifted_sum(x: torch.Tensor, taps: list[tuple[int, int, float]], height: int
     return acc
 
 
-def _filter2d_8u_fused(xpad: torch.Tensor, weights: torch.Tensor, height: int, width: int) -> torch.Tensor:
+def _filter2d_8u_fused(xpad: torch.Tensor, weights: torch.Tensor, height: int, width: int,
+                       dtype: torch.dtype) -> torch.Tensor:
     """The exact (float32-exact kernel) 8-bit correlation as one expression, for ``torch.compile``."""
     acc = None
     for i in range(weights.shape[0]):
@@ -360,7 +368,7 @@ def _filter2d_8u_fused(xpad: torch.Tensor, weights: torch.Tensor, height: int, w
         for j in range(weights.shape[1]):
             term = rows[..., j : j + width] * weights[i, j]
             acc = term if acc is None else acc + term
-    return acc.round().clamp(0, 255)
+    return acc.round().clamp(0, 255).to(dtype)
 
 
 class CompiledKernel:

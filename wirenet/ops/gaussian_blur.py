@@ -12,7 +12,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from wirenet.ops._checks import check_8bit_values, check_image_batch
+from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 from wirenet.ops.filter2d import CompiledKernel, pad_reflect101, shifted_sum, use_compiled
 
 __all__ = [
@@ -46,6 +46,7 @@ def gaussian_blur(
     *,
     sigma_y: float | torch.Tensor | None = None,
     exact: bool = True,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     r"""Blur each image with a separable Gaussian, as ``cv2.GaussianBlur(src, ksize, sigma, sigmaY=sigma_y)``.
 
@@ -65,10 +66,12 @@ def gaussian_blur(
             image and to the sigmas) through the float Gaussian blur (straight-through).
             ``exact=False`` returns that float blur itself: sampled normalised Gaussian kernels,
             no quantisation, no rounding, any real input values.
+        dtype: ``None`` for the float dtype below, or ``torch.uint8`` in exact mode without
+            gradients (cv2's own output type: a quarter of the memory to write).
 
     Returns:
-        ``(B, 1, H, W)``, float32 (or the input's floating dtype). In exact mode the values are
-        integers and ``out.to(torch.uint8)`` equals ``cv2.GaussianBlur`` on the uint8 image.
+        ``(B, 1, H, W)``, float32 (or the input's floating dtype, or ``dtype``). In exact mode the
+        values are integers and ``out.to(torch.uint8)`` equals ``cv2.GaussianBlur`` on the uint8 image.
 
     Raises:
         TypeError, ValueError: bad image (see :mod:`wirenet.ops._checks`), a kernel size that is
@@ -114,7 +117,9 @@ def gaussian_blur(
     kx, ky = _ksize_pair(ksize)
     kx = opencv_gaussian_ksize(sx_value) if kx == 0 else kx
     ky = opencv_gaussian_ksize(sy_value) if ky == 0 else ky
-    out_dtype = image.dtype if image.is_floating_point() else torch.float32
+    needs_grad = torch.is_grad_enabled() and (image.requires_grad or any(
+        isinstance(s, torch.Tensor) and s.requires_grad for s in (sx_tensor, sy_tensor)))
+    out_dtype = output_dtype(image, dtype, exact=exact, wants_grad=needs_grad)
 
     if not exact:
         return _blur_float(image, gaussian_kernel1d(kx, sx_tensor), gaussian_kernel1d(ky, sy_tensor)).to(out_dtype)
@@ -127,11 +132,9 @@ def gaussian_blur(
             image,
             opencv_gaussian_kernel_fixed_point(kx, max(sx_value, 0.0)),
             opencv_gaussian_kernel_fixed_point(ky, max(sy_value, 0.0)),
-        ).to(out_dtype)
-    needs_grad = image.requires_grad or any(
-        isinstance(s, torch.Tensor) and s.requires_grad for s in (sx_tensor, sy_tensor)
-    )
-    if not (torch.is_grad_enabled() and needs_grad):
+            out_dtype,
+        )
+    if not needs_grad:
         return hard
     soft = _blur_float(image, gaussian_kernel1d(kx, sx_tensor), gaussian_kernel1d(ky, sy_tensor)).to(out_dtype)
     # straight-through: the value is exactly ``hard`` (``soft + (hard - soft)`` can be off by an ulp),
@@ -191,8 +194,8 @@ class GaussianBlur(nn.Module):
         """The vertical sigma, ``None`` when tied to :attr:`sigma`."""
         return None if self.log_sigma_y is None else self.log_sigma_y.exp()
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
-        return gaussian_blur(image, self.ksize, self.sigma, sigma_y=self.sigma_y, exact=self.exact)
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
+        return gaussian_blur(image, self.ksize, self.sigma, sigma_y=self.sigma_y, exact=self.exact, dtype=dtype)
 
     def extra_repr(self) -> str:
         sx, sy = self.sigma, self.sigma_y
@@ -320,24 +323,25 @@ def _opencv_exp(x: float) -> float:
 # Passes
 
 
-def _blur_fixed_point(image: torch.Tensor, kx: tuple[int, ...], ky: tuple[int, ...]) -> torch.Tensor:
+def _blur_fixed_point(image: torch.Tensor, kx: tuple[int, ...], ky: tuple[int, ...],
+                      dtype: torch.dtype) -> torch.Tensor:
     height, width = image.shape[-2:]
     rx, ry = len(kx) // 2, len(ky) // 2
     if max(len(kx), len(ky)) <= _COMPILE_MAX_KSIZE and use_compiled(image):
         xpad = pad_reflect101(image.to(torch.uint8), ry, ry, rx, rx)
         weights = [torch.tensor(k, dtype=torch.float32) for k in (kx, ky)]
-        out = _BLUR_8U_COMPILED(xpad, weights[0], weights[1], height, width)
+        out = _BLUR_8U_COMPILED(xpad, weights[0], weights[1], height, width, dtype)
         if out is not None:
             return out
     x = pad_reflect101(image.to(torch.float32), 0, 0, rx, rx)
     h = shifted_sum(x, [(0, j, float(w)) for j, w in enumerate(kx) if w], height, width)
     h = pad_reflect101(h, ry, ry, 0, 0)
     acc = shifted_sum(h, [(i, 0, float(w)) for i, w in enumerate(ky) if w], height, width)
-    return acc.add_(1 << 15).mul_(2.0**-16).floor_()
+    return acc.add_(1 << 15).mul_(2.0**-16).floor_().to(dtype)
 
 
 def _blur_fixed_point_fused(xpad: torch.Tensor, kx: torch.Tensor, ky: torch.Tensor, height: int,
-                            width: int) -> torch.Tensor:
+                            width: int, dtype: torch.dtype) -> torch.Tensor:
     """:func:`_blur_fixed_point` as one expression (rows of the horizontal pass recomputed per
     vertical tap, the kernels symmetric), for ``torch.compile``: no full-size intermediates."""
     nx, ny = kx.shape[0], ky.shape[0]
@@ -352,7 +356,7 @@ def _blur_fixed_point_fused(xpad: torch.Tensor, kx: torch.Tensor, ky: torch.Tens
     acc = horizontal(ny // 2) * ky[ny // 2]
     for i in range(ny // 2):
         acc = acc + (horizontal(i) + horizontal(ny - 1 - i)) * ky[i]
-    return torch.floor((acc + (1 << 15)) * 2.0**-16)
+    return torch.floor((acc + (1 << 15)) * 2.0**-16).to(dtype)
 
 
 _BLUR_8U_COMPILED = CompiledKernel(_blur_fixed_point_fused)
