@@ -13,8 +13,7 @@ from hypothesis import strategies as st
 
 from budget import examples
 from wirenet import paper, reference, synth
-from wirenet.ops.hough_probabilistic import (HoughLinesProbabilistic, _edge_points, hough_lines_probabilistic,
-                                            opencv_visit_order)
+from wirenet.ops.hough_probabilistic import HoughLinesProbabilistic, hough_lines_probabilistic, opencv_visit_order
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
 
@@ -96,25 +95,6 @@ def test_visiting_order_is_opencvs():
         assert sorted(expected) == list(range(count))
         assert opencv_visit_order(count).tolist() == expected
     assert opencv_visit_order(0).tolist() == []
-
-
-@settings(max_examples=examples(30), deadline=None)
-@given(height=st.integers(1, 40), width=st.integers(1, 41), density=st.sampled_from([0.0, 0.01, 0.3, 1.0]),
-       dtype=st.sampled_from([torch.bool, torch.uint8, torch.int16, torch.int32, torch.float32, torch.float64]),
-       offset=st.integers(0, 3), seed=st.integers(0, 2**32 - 1))
-def test_edge_points_are_the_nonzero_pixels_in_row_major_order(height, width, density, dtype, offset, seed):
-    """The word-at-a-time scan against torch.nonzero, on any dtype, odd sizes and views at odd
-    offsets (which take the plain path), with -0.0 and NaN among the floats."""
-    rng = np.random.default_rng(seed)
-    values = (rng.random(offset + height * width) < density) * rng.choice([1.0, 255.0, -3.0, np.nan], offset + height * width)
-    if dtype.is_floating_point:
-        values[rng.random(values.shape) < 0.2] = -0.0
-    else:
-        values = np.nan_to_num(values, nan=7.0)
-    flat = torch.from_numpy(values).to(dtype)
-    edge = flat[offset:].view(height, width)
-    expected = torch.nonzero(edge.reshape(-1) != 0, as_tuple=True)[0]
-    assert torch.equal(_edge_points(edge), expected)
 
 
 @pytest.mark.parametrize("name", ["camera", "coins", "text", "astronaut", "page"])

@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
+from wirenet.ops._sparse import flat_nonzero
 
 __all__ = ["sobel", "gradient_magnitude", "non_max_suppression", "hysteresis", "canny", "Canny"]
 
@@ -408,33 +409,34 @@ def _flood(code: torch.Tensor, max_steps: int | None) -> tuple[torch.Tensor | No
     reached (times 8), not the number of candidates: with the paper's ``low = 1`` a third of a
     twin frame's pixels are candidates while about 0.2 % end up as edges. A one-pixel ring of
     non-candidates around each image keeps neighbours inside their image without border tests.
-    A pixel reached from several frontier pixels in one step is kept once (each copy scatters
-    its own position to the pixel and only the copy whose write survived is kept), so the
-    frontier never holds duplicates.
+    A pixel reached from several frontier pixels in one step is kept once (``unique`` over the
+    step's neighbours, a few hundred), so the frontier never holds duplicates. The strong
+    pixels are found a word at a time (:func:`wirenet.ops._sparse.flat_nonzero`), and the flood
+    writes nothing full-size beyond one padded copy of the code: on a 12 Mpx map with few
+    edges, finding the seeds and the per-pixel state used to cost more than the flood itself.
     """
     batch, _, height, width = code.shape
     row = width + 2
-    flat = F.pad(code[:, 0], (1, 1, 1, 1)).reshape(-1)
-    # Only candidates have a non-zero code, and the strong bit is its highest: one comparison each.
-    open_ = flat != 0  # candidates not reached yet
-    if max_steps is None:
-        max_steps = max(_FLOOD_MIN_STEPS, int(torch.count_nonzero(open_)) // _CANDIDATES_PER_FLOOD_STEP)
-    frontier = torch.nonzero(flat >= _STRONG).squeeze(1)
-    open_[frontier] = False
+    # The padded copy doubles as the set of candidates not reached yet (only candidates have a
+    # non-zero code; reached ones are zeroed), so no other full-size map is written.
+    open_ = F.pad(code[:, 0], (1, 1, 1, 1)).reshape(-1)
+    frontier = flat_nonzero(open_, bits=_STRONG)
+    open_[frontier] = 0
     offsets = torch.tensor([-row - 1, -row, -row + 1, -1, 1, row - 1, row, row + 1], device=code.device)
-    owner = torch.empty(flat.numel(), dtype=torch.int64, device=code.device)
-    reached, steps = [frontier], 0
+    reached, steps, limit = [frontier], 0, max_steps if max_steps is not None else _FLOOD_MIN_STEPS
     while frontier.numel():
-        if steps == max_steps:
+        if steps == limit and max_steps is None:  # the default limit needs the candidates' count
+            limit = max(_FLOOD_MIN_STEPS, (int(torch.count_nonzero(open_)) + sum(int(r.numel()) for r in reached))
+                        // _CANDIDATES_PER_FLOOD_STEP)
+            max_steps = limit
+        if steps == limit:
             return None, {"method": "flood", "steps": steps, "nodes": sum(int(r.numel()) for r in reached)}
         nb = (frontier[:, None] + offsets).reshape(-1)
-        nb = nb[open_[nb]]
-        order = torch.arange(nb.numel(), device=code.device)
-        owner[nb] = order
-        frontier = nb[owner[nb] == order]
+        # a pixel reached from several frontier pixels is kept once (the frontiers are small)
+        frontier = torch.unique(nb[open_[nb] != 0])
         if frontier.numel() == 0:
             break
-        open_[frontier] = False
+        open_[frontier] = 0
         reached.append(frontier)
         steps += 1
     padded = torch.cat(reached)

@@ -32,6 +32,7 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_image_batch
+from wirenet.ops._sparse import flat_nonzero
 
 __all__ = ["hough_lines_probabilistic", "HoughLinesProbabilistic", "opencv_visit_order"]
 
@@ -227,30 +228,13 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
     return live, rank, angle, cell
 
 
-def _edge_points(edge: torch.Tensor) -> torch.Tensor:
-    """Row-major flat indices of the non-zero pixels of ``edge`` (``(H, W)``, any real dtype).
-
-    Edge maps are sparse: the pixels are read 8 bytes at a time, and only the words with a bit
-    set are looked at pixel by pixel (a word of zero bits holds zeros, -0.0 is checked exactly).
-    """
-    flat = edge.reshape(-1)
-    if flat.dtype == torch.bool:
-        flat = flat.view(torch.uint8)
-    per_word = 8 // flat.element_size()
-    if per_word < 2 or flat.numel() % per_word or flat.storage_offset() % per_word:
-        return torch.nonzero(flat != 0, as_tuple=True)[0]
-    words = torch.nonzero(flat.view(torch.int64), as_tuple=True)[0]
-    row, column = torch.nonzero(flat.view(-1, per_word)[words] != 0, as_tuple=True)
-    return words[row] * per_word + column
-
-
 def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length: int,
                max_line_gap: int) -> torch.Tensor:
     """``cv2.HoughLinesP`` on one ``(H, W)`` edge map (non-zero = edge): ``(N, 4)`` int32."""
     height, width = edge.shape
     device = edge.device
     empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
-    points = _edge_points(edge)
+    points = flat_nonzero(edge.reshape(-1))  # row-major
     mask = torch.zeros(height * width, dtype=torch.bool, device=device)
     mask[points] = True
     count = points.numel()
