@@ -13,6 +13,9 @@ from hypothesis import strategies as st
 
 from budget import examples
 from wirenet import paper, reference, synth
+from wirenet.ops import filter2d as filter2d_module
+from wirenet.ops import hough_probabilistic as hp_module
+from wirenet.ops.filter2d import CompiledKernel
 from wirenet.ops.hough_probabilistic import HoughLinesProbabilistic, hough_lines_probabilistic, opencv_visit_order
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -131,6 +134,32 @@ def test_equals_opencv_on_full_resolution_twin_frames(view):
         _assert_equal_to_opencv(edges[None], rho=params.hough_rho, theta=params.hough_theta,
                                 threshold=params.hough_threshold, min_line_length=params.min_line_length,
                                 max_line_gap=params.max_line_gap)
+
+
+@pytest.mark.slow
+def test_compiled_votes_equal_opencv(monkeypatch):
+    """The compiled vote kernel (used from 256 k pixels on the CPU), forced on the twin's 800 x 600
+    edge maps and compared with cv2; and its votes equal the eager ones on 2.9 M (point, angle)
+    pairs, so no product or sum was contracted into an FMA (compiling takes 5-20 s, hence slow)."""
+    monkeypatch.setattr(hp_module, "_CELLS_COMPILED", CompiledKernel(hp_module._cells, dynamic=True))
+    monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
+    compared = 0
+    for view in paper.VIEWS:
+        image = synth.render_frame(view, 3, 211, scale=0.2, seed=79)[0]
+        params = reference.paper_params("gsch", view).for_width(image.shape[1])
+        edges = cv2.Canny(reference.preprocess(image, params), params.canny_low, params.canny_high)
+        compared += _assert_equal_to_opencv(edges[None], rho=params.hough_rho, theta=params.hough_theta,
+                                            threshold=params.hough_threshold, min_line_length=params.min_line_length,
+                                            max_line_gap=params.max_line_gap)
+    assert hp_module._CELLS_COMPILED.compiled is not None and not hp_module._CELLS_COMPILED.failed
+    assert compared > 0
+    grid = hp_module._grid(3000, 4000, 1.0, math.pi / 180, torch.device("cpu"))
+    generator = torch.Generator().manual_seed(5)
+    x = torch.randint(0, 4000, (16_000,), generator=generator).float()
+    y = torch.randint(0, 3000, (16_000,), generator=generator).float()
+    base = torch.arange(grid.num_angle, dtype=torch.int32) * grid.num_rho
+    eager = hp_module._cells(x, y, grid.tab_cos, grid.tab_sin, base)
+    assert torch.equal(hp_module._CELLS_COMPILED(x, y, grid.tab_cos, grid.tab_sin, base), eager)
 
 
 @pytest.mark.parametrize("device", DEVICES)

@@ -378,11 +378,14 @@ class CompiledKernel:
     the compiler is unavailable (after one warning), or for new argument shapes beyond
     ``max_shapes`` (one compilation each; past dynamo's recompile limit it would run ``fn``
     eagerly, which for these fused expressions is slower than the caller's eager path).
+    With ``dynamic=True`` the sizes are symbolic instead: one compilation serves every shape
+    (for element-wise kernels over lists whose length changes from call to call).
     """
 
-    def __init__(self, fn: Callable[..., torch.Tensor], max_shapes: int = 8) -> None:
+    def __init__(self, fn: Callable[..., torch.Tensor], max_shapes: int = 8, *, dynamic: bool = False) -> None:
         self.fn = fn
         self.max_shapes = max_shapes
+        self.dynamic = dynamic
         self.compiled: Callable[..., torch.Tensor] | None = None
         self.failed = False
         self.shapes: set[tuple] = set()
@@ -390,14 +393,15 @@ class CompiledKernel:
     def __call__(self, *args) -> torch.Tensor | None:
         if self.failed:
             return None
-        signature = tuple((a.shape, a.dtype) if isinstance(a, torch.Tensor) else a for a in args)
-        if signature not in self.shapes:
-            if len(self.shapes) >= self.max_shapes:
-                return None
-            self.shapes.add(signature)
+        if not self.dynamic:
+            signature = tuple((a.shape, a.dtype) if isinstance(a, torch.Tensor) else a for a in args)
+            if signature not in self.shapes:
+                if len(self.shapes) >= self.max_shapes:
+                    return None
+                self.shapes.add(signature)
         try:
             if self.compiled is None:
-                self.compiled = torch.compile(self.fn, dynamic=False)
+                self.compiled = torch.compile(self.fn, dynamic=self.dynamic)
             return self.compiled(*args)
         except Exception as exc:  # no compiler, unsupported platform, ...: stay eager from now on
             self.failed = True

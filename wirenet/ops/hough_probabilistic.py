@@ -33,6 +33,7 @@ from torch import nn
 
 from wirenet.ops._checks import check_image_batch
 from wirenet.ops._sparse import flat_nonzero
+from wirenet.ops.filter2d import CompiledKernel, use_compiled
 
 __all__ = ["hough_lines_probabilistic", "HoughLinesProbabilistic", "opencv_visit_order"]
 
@@ -228,6 +229,21 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
     return live, rank, angle, cell
 
 
+def _cells(x: torch.Tensor, y: torch.Tensor, tab_cos: torch.Tensor, tab_sin: torch.Tensor,
+           row_base: torch.Tensor) -> torch.Tensor:
+    """OpenCV's float32 vote ``cvRound(x * cos_n + y * sin_n)``, two rounded products and a
+    rounded sum, plus the flat offset of the angle's row: ``(angles, points)`` int32."""
+    position = tab_cos[:, None] * x[None, :] + tab_sin[:, None] * y[None, :]
+    return torch.round(position).to(torch.int32) + row_base[:, None]
+
+
+#: One pass instead of five over the (angles, points) votes on large maps. Inductor keeps the
+#: products and the sum separately rounded (no contraction into FMA, which would move votes
+#: across a rounding boundary): tests/test_hough_probabilistic.py checks the compiled path
+#: against cv2.
+_CELLS_COMPILED = CompiledKernel(_cells, dynamic=True)
+
+
 def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length: int,
                max_line_gap: int) -> torch.Tensor:
     """``cv2.HoughLinesP`` on one ``(H, W)`` edge map (non-zero = edge): ``(N, 4)`` int32."""
@@ -245,14 +261,14 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     # flat accumulator index of angle n's row plus the offset of rho = 0
     row_base = (torch.arange(num_angle, device=device) * num_rho + (num_rho - 1) // 2).to(torch.int32)
 
+    compiled = use_compiled(edge[None, None])
+
     def cells(flat_pixels: torch.Tensor, angles: torch.Tensor) -> torch.Tensor:
-        # OpenCV's float32 vote: cvRound(x * cos_n + y * sin_n), two rounded products and a rounded
-        # sum; (angles, pixels) int32
-        xf = (flat_pixels % width).to(torch.float32)[None, :]
-        yf = (flat_pixels // width).to(torch.float32)[None, :]
-        position = grid.tab_cos[angles, None] * xf
-        position += grid.tab_sin[angles, None] * yf
-        return torch.round_(position).to(torch.int32).add_(row_base[angles, None])
+        # (angles, pixels) int32 flat cells
+        xf, yf = (flat_pixels % width).to(torch.float32), (flat_pixels // width).to(torch.float32)
+        tabs = grid.tab_cos[angles], grid.tab_sin[angles], row_base[angles]
+        out = _CELLS_COMPILED(xf, yf, *tabs) if compiled and xf.numel() > 0 else None
+        return out if out is not None else _cells(xf, yf, *tabs)
 
     live, pair_rank, pair_angle, pair_cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho,
                                                          max(threshold, 1))
