@@ -54,12 +54,14 @@ def cases(width: int, height: int):
     emboss_k = np.array(paper.EMBOSS_KERNEL, np.float32)
     low, high = paper.CANNY_THRESHOLDS
     radius = round(paper.FOURIER_MASK_RADIUS["RtoR"] * width / 4000)
+    u8 = torch.uint8
     return [
-        ("gaussian_blur_5x5", lambda im: cv2.GaussianBlur(im, (5, 5), 0), lambda x: gaussian_blur(x, 5, 0.0)),
-        ("gaussian_blur_7x7", lambda im: cv2.GaussianBlur(im, (7, 7), 0), lambda x: gaussian_blur(x, 7, 0.0)),
-        ("sharpen", lambda im: cv2.filter2D(im, -1, sharpen_k), lambda x: sharpen(x)),
-        ("emboss", lambda im: cv2.filter2D(im, -1, emboss_k), lambda x: emboss(x)),
-        ("canny_1_100", lambda im: cv2.Canny(im, low, high), lambda x: canny(x, low, high)),
+        # the 8-bit ops return uint8 on both sides (dtype=torch.uint8), as the pipeline runs them
+        ("gaussian_blur_5x5", lambda im: cv2.GaussianBlur(im, (5, 5), 0), lambda x: gaussian_blur(x, 5, 0.0, dtype=u8)),
+        ("gaussian_blur_7x7", lambda im: cv2.GaussianBlur(im, (7, 7), 0), lambda x: gaussian_blur(x, 7, 0.0, dtype=u8)),
+        ("sharpen", lambda im: cv2.filter2D(im, -1, sharpen_k), lambda x: sharpen(x, dtype=u8)),
+        ("emboss", lambda im: cv2.filter2D(im, -1, emboss_k), lambda x: emboss(x, dtype=u8)),
+        ("canny_1_100", lambda im: cv2.Canny(im, low, high), lambda x: canny(x, low, high, dtype=u8)),
         ("undistort", lambda im: cv2.undistort(im, camera.K, camera.dist_coeffs), lambda x: undistort(x, camera)),
         ("fft_highpass", lambda im: fft_highpass_numpy(im, radius), lambda x: fft_highpass(x, radius)),
         # the same grid on both sides: 7 angles (0..6 degrees) and all 180; votes only, no peaks above 1e9

@@ -447,13 +447,16 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         when they do not.
 
         Cost, measured on the twin's 4000 x 3000 edge maps with the paper's parameters (2 CPU
-        threads; ``cv2.HoughLinesP`` in brackets): 4.8 k edge points and 3 segments 45-53 ms
-        (10 ms), 13.8 k points and 66 segments 170-200 ms (17 ms), 56 k points and 67 segments
-        310-370 ms (41-64 ms); an FFT high-pass map of a cluttered view, 427 k points of which most
-        start a walk, 8.5-11.6 s (0.18-0.28 s). It is sequential where OpenCV is: about one
-        chunk per accepted segment, and more where rejected walks touch each other. The visiting
-        order alone is a Python loop of about 0.6 s per million edge points. For speed with the
-        same parameters, see :func:`wirenet.ops.segments.hough_segments`.
+        threads, median of 9; ``cv2.HoughLinesP`` in brackets): 4.3 k edge points and 7 segments
+        57 ms, 13.7 k points and 11 segments 78 ms (10-17 ms), 36.7 k points and 9 segments
+        124 ms (29 ms), 50 k points and 85 segments 267 ms (42 ms); FFT high-pass maps of a
+        cluttered view, 130-200 k points of which most start a walk, several seconds (0.2 s).
+        It is sequential where OpenCV is: about one chunk per accepted segment, and more where
+        rejected walks touch each other. The pruning votes are counted angle by angle over
+        row-major points (each angle's accumulator row stays in cache), in one compiled pass on
+        large CPU maps, and voted again in visiting order only for the angles with a cell at the
+        threshold. The visiting order is a Python loop: 6 ms for 36.7 k points, 0.8 s for a million.
+        For speed with the same parameters, see :func:`wirenet.ops.segments.hough_segments`.
 
     Example:
         >>> edges = torch.zeros(1, 1, 40, 40)
