@@ -196,10 +196,14 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
     A cell whose votes from all the edge points stay below ``threshold`` never starts a walk (a
     walk needs ``threshold`` votes, and votes are only ever a subset of them less removals), so
     its votes need not be counted. Returns the points with at least one such vote (indices into
-    ``order``), and per vote its point (an index into those), its angle and its flat cell.
+    ``order``), where each one's votes start (``(live + 1,)``, the last entry the total), and per
+    vote its angle and its flat cell.
 
     ``points`` are the edge pixels in row-major order, ``order`` the same pixels in visiting
     order; ``cells(pixels, angles)`` gives the ``(len(angles), len(pixels))`` flat cells.
+
+    The votes are held compactly (int32 cell, int16 angle where it fits: 6 bytes a vote instead
+    of 24), since a dense map can have a hundred million of them.
     """
     device = order.device
     step = max(1, _PAIRS_PER_CHUNK // num_angle)
@@ -212,21 +216,21 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
         total += torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
     hot = total >= threshold
     hot_angles = torch.nonzero(hot.view(num_angle, -1).any(dim=1), as_tuple=True)[0]
-    if hot_angles.numel() == 0:
-        empty = torch.zeros(0, dtype=torch.long, device=device)
-        return empty, empty, empty, empty
+    angle_dtype = torch.int16 if num_angle <= torch.iinfo(torch.int16).max else torch.int32
+    votes = torch.zeros(count, dtype=torch.long, device=device)  # per point
+    angle, cell = [torch.zeros(0, dtype=angle_dtype, device=device)], [torch.zeros(0, dtype=torch.int32, device=device)]
     # Only the angles with a cell that can reach the threshold are voted again, in visiting order.
-    step = max(1, _PAIRS_PER_CHUNK // hot_angles.numel())
-    point, angle, cell = [], [], []
-    for start in range(0, count, step):
-        c = cells(order[start:start + step], hot_angles).t().contiguous().long()  # (points, hot angles)
-        p, n = torch.nonzero(hot.take(c), as_tuple=True)
-        point.append(p + start)
-        angle.append(hot_angles[n])
+    step = max(1, _PAIRS_PER_CHUNK // max(hot_angles.numel(), 1))
+    for start in range(0, count if hot_angles.numel() else 0, step):
+        c = cells(order[start:start + step], hot_angles).t().contiguous()  # (points, hot angles)
+        p, n = torch.nonzero(hot.take(c.long()), as_tuple=True)
+        votes[start:start + c.shape[0]] = torch.bincount(p, minlength=c.shape[0])
+        angle.append(hot_angles[n].to(angle_dtype))
         cell.append(c[p, n])
-    point, angle, cell = torch.cat(point), torch.cat(angle), torch.cat(cell)
-    live, rank = torch.unique_consecutive(point, return_inverse=True)
-    return live, rank, angle, cell
+    live = torch.nonzero(votes, as_tuple=True)[0]
+    first = torch.zeros(live.numel() + 1, dtype=torch.long, device=device)
+    torch.cumsum(votes[live], 0, out=first[1:])
+    return live, first, torch.cat(angle), torch.cat(cell)
 
 
 def _cells(x: torch.Tensor, y: torch.Tensor, tab_cos: torch.Tensor, tab_sin: torch.Tensor,
@@ -270,14 +274,13 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         out = _CELLS_COMPILED(xf, yf, *tabs) if compiled and xf.numel() > 0 else None
         return out if out is not None else _cells(xf, yf, *tabs)
 
-    live, pair_rank, pair_angle, pair_cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho,
-                                                         max(threshold, 1))
+    live, pair_start_t, pair_angle, pair_cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho,
+                                                            max(threshold, 1))
     num_live = live.numel()
     if num_live == 0:
         return empty
     live_pixel = order[live]
-    pair_start = torch.searchsorted(pair_rank, torch.arange(num_live + 1, device=device)).tolist()
-    pair_start_t = torch.tensor(pair_start, device=device)
+    pair_start = pair_start_t.tolist()
     live_sorted, live_by_pixel = torch.sort(live_pixel)
 
     def live_cells_of(flat_pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -289,7 +292,8 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         first, length = pair_start_t[rank], pair_start_t[rank + 1] - pair_start_t[rank]
         offsets = torch.cumsum(length, 0) - length
         within = torch.arange(int(length.sum()), device=device) - torch.repeat_interleave(offsets, length)
-        return pair_cell[torch.repeat_interleave(first, length) + within], torch.repeat_interleave(is_live, length)
+        return (pair_cell[torch.repeat_interleave(first, length) + within].long(),
+                torch.repeat_interleave(is_live, length))
 
     acc = torch.zeros(num_angle * num_rho, dtype=torch.int32, device=device)
     lines: list[torch.Tensor] = []
@@ -301,12 +305,14 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         pixel = live_pixel[position:stop]
         valid = mask[pixel]
         pairs = slice(pair_start[position], pair_start[stop])
-        local = pair_rank[pairs] - position  # the pair's point, within the chunk
+        # the pair's point, within the chunk
+        local = torch.repeat_interleave(torch.arange(stop - position, device=device),
+                                        pair_start_t[position + 1:stop + 1] - pair_start_t[position:stop])
         keep = torch.nonzero(valid[local], as_tuple=True)[0]
         if keep.numel() == 0:
             position = stop
             continue
-        local, angle, flat = local[keep], pair_angle[pairs][keep], pair_cell[pairs][keep]
+        local, angle, flat = local[keep], pair_angle[pairs][keep].long(), pair_cell[pairs][keep].long()
         acc.index_add_(0, flat, torch.ones_like(flat, dtype=torch.int32))  # every vote, for now
         after = acc.take(flat)
         hot = torch.nonzero(after >= threshold, as_tuple=True)[0]
