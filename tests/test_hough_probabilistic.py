@@ -91,6 +91,27 @@ def _opencv_visiting_order(count: int, seed: int) -> list[int]:
     return [position[int(y) * width + int(x)] for x, y in visited[:, :2]]
 
 
+def _reference_sequential_moves(drawn: list[int]) -> list[int]:
+    """OpenCV's loop as written: take the drawn point, move the last remaining one into its place."""
+    remaining, order, n = list(range(len(drawn))), [], len(drawn)
+    for k, index in enumerate(drawn):
+        order.append(remaining[index])
+        remaining[index] = remaining[n - 1 - k]
+    return order
+
+
+@settings(max_examples=examples(60), deadline=None)
+@given(data=st.data(), n=st.integers(0, 200), kind=st.sampled_from(["random", "zeros", "chain", "last"]))
+def test_drawn_order_equals_the_sequential_moves(data, n, kind):
+    """The pointer-jumping form against the loop, on random draws and on the draws that make the
+    longest chains (each step reads the position the next one moves from) or none."""
+    if kind == "random":
+        drawn = [data.draw(st.integers(0, n - 1 - k)) for k in range(n)]
+    else:
+        drawn = [{"zeros": 0, "chain": max(n - 2 - k, 0), "last": n - 1 - k}[kind] for k in range(n)]
+    assert hp_module._drawn_order(torch.tensor(drawn, dtype=torch.long)).tolist() == _reference_sequential_moves(drawn)
+
+
 def test_visiting_order_is_opencvs():
     # in an order that makes the cached generator outputs grow, then serve a shorter count
     for count, seed in ((300, 3), (2500, 4), (7, 5), (1, 6)):

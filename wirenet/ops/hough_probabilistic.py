@@ -105,14 +105,44 @@ def opencv_visit_order(count: int) -> torch.Tensor:
     """
     if isinstance(count, bool) or not isinstance(count, int) or count < 0:
         raise ValueError(f"count must be an integer >= 0, got {count!r}")
-    drawn = (_generator_outputs(count) % np.arange(count, 0, -1, dtype=np.uint64)).tolist()
-    remaining = list(range(count))
-    order = [0] * count
-    last = count - 1
-    for k, index in enumerate(drawn):  # the moves are sequential; this loop is all that is left
-        order[k] = remaining[index]
-        remaining[index] = remaining[last - k]
-    return torch.tensor(order, dtype=torch.long)
+    drawn = (_generator_outputs(count) % np.arange(count, 0, -1, dtype=np.uint64)).astype(np.int64)
+    return _drawn_order(torch.from_numpy(drawn))
+
+
+def _drawn_order(drawn: torch.Tensor) -> torch.Tensor:
+    """``order[k] = remaining[d_k]; remaining[d_k] = remaining[n - 1 - k]`` for ``k = 0 .. n - 1``
+    (``remaining`` starting as ``0 .. n - 1``), without the sequential loop.
+
+    Step ``t`` reads position ``d_t`` and overwrites it with what position ``m_t = n - 1 - t``
+    held then; ``m_t`` is never read again. So the value at position ``p`` before step ``s`` is
+    ``p`` if no earlier step wrote ``p``, else the value at ``m_w`` before step ``w``, ``w`` the
+    last such writer: a chain through earlier steps, which pointer jumping resolves for all
+    steps at once in ``log2`` of its length rounds. (``order`` is the Durstenfeld shuffle of
+    ``0 .. n - 1`` by the draws, reversed.)
+    """
+    n = drawn.numel()
+    if n == 0:
+        return drawn.long()
+    step = torch.arange(n)
+    last = n - 1 - step
+    writes = torch.sort(drawn * n + step).values  # (position, step) of every write, in order
+
+    def last_writer(position: torch.Tensor) -> torch.Tensor:
+        # the last step before ``step`` that wrote ``position``, or -1
+        index = torch.searchsorted(writes, position * n + step) - 1
+        key = writes[index.clamp(min=0)]
+        return torch.where((index >= 0) & (key // n == position), key % n, -1)
+
+    read_from = last_writer(drawn)  # what step k reads came from ...
+    parent = last_writer(last)  # ... and what step t moved came from
+    parent = torch.where(parent >= 0, parent, step)
+    while True:
+        grand = parent[parent]
+        if torch.equal(grand, parent):
+            break
+        parent = grand
+    moved = last[parent]  # what each step moved into the position it read
+    return torch.where(read_from >= 0, moved[read_from.clamp(min=0)], drawn)
 
 
 class _Walks(NamedTuple):
@@ -461,7 +491,8 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         rejected walks touch each other. The pruning votes are counted angle by angle over
         row-major points (each angle's accumulator row stays in cache), in one compiled pass on
         large CPU maps, and voted again in visiting order only for the angles with a cell at the
-        threshold. The visiting order is a Python loop: 6 ms for 36.7 k points, 0.8 s for a million.
+        threshold. The visiting order takes 8 ms for 36.7 k points, 0.4 s for a million (twice as
+        fast as the sequential loop).
         For speed with the same parameters, see :func:`wirenet.ops.segments.hough_segments`.
 
     Example:
