@@ -241,11 +241,12 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
     all_angles = torch.arange(num_angle, device=device)
     # The totals do not depend on the order: counted angle by angle over row-major points, each
     # angle's votes stay in its own row of the accumulator, which keeps the counting in cache.
-    total = torch.zeros(num_cells, dtype=torch.long, device=device)
+    total = None
     for start in range(0, count, step):
-        total += torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
-    hot = total >= threshold
-    hot_angles = torch.nonzero(hot.view(num_angle, -1).any(dim=1), as_tuple=True)[0]
+        votes = torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
+        total = votes if total is None else total.add_(votes)
+    hot_angles = torch.nonzero(total.view(num_angle, -1).amax(dim=1) >= threshold, as_tuple=True)[0]
+    hot = total >= threshold if hot_angles.numel() else None
     angle_dtype = torch.int16 if num_angle <= torch.iinfo(torch.int16).max else torch.int32
     votes = torch.zeros(count, dtype=torch.long, device=device)  # per point
     angle, cell = [torch.zeros(0, dtype=angle_dtype, device=device)], [torch.zeros(0, dtype=torch.int32, device=device)]
@@ -285,8 +286,6 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     device = edge.device
     empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
     points = flat_nonzero(edge.reshape(-1))  # row-major
-    mask = torch.zeros(height * width, dtype=torch.bool, device=device)
-    mask[points] = True
     count = points.numel()
     if count == 0:
         return empty
@@ -309,6 +308,8 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
     num_live = live.numel()
     if num_live == 0:
         return empty
+    mask = torch.zeros(height * width, dtype=torch.bool, device=device)  # edge points not cleared yet
+    mask[points] = True
     live_pixel = order[live]
     pair_start = pair_start_t.tolist()
     live_sorted, live_by_pixel = torch.sort(live_pixel)
