@@ -283,8 +283,9 @@ def _link_code(cand: torch.Tensor, strong: torch.Tensor) -> torch.Tensor:
 
 
 def _link_code_valid(cp: torch.Tensor, strong: torch.Tensor) -> torch.Tensor:
-    """:func:`_link_code` from uint8 0/1 candidates ``cp`` with a one-pixel ring of 0 and
-    uint8 0/1 ``strong`` pixels (already inside the candidates)."""
+    """:func:`_link_code` from 0/1 candidates ``cp`` with a one-pixel ring of 0 and 0/1
+    ``strong`` pixels (already inside the candidates), both uint8 or both int32 (the code in
+    the same dtype)."""
     H, W = strong.shape[-2:]
 
     def nb(di: int, dj: int) -> torch.Tensor:
@@ -572,20 +573,25 @@ def _gradient_stage(padded: torch.Tensor, ksize: int, l2: bool, rows: torch.Tens
     return mag, _sector(dx, dy)
 
 
-def _suppress_stage(mag: torch.Tensor, sector: torch.Tensor, low: torch.Tensor, rows: torch.Tensor,
-                    cols: torch.Tensor) -> torch.Tensor:
-    """Stage 2: uint8 0/1 NMS survivors with ``m > low`` on the image plus a 1-pixel ring
-    (0 on the ring, from the int32 masks ``rows``/``cols``)."""
+def _suppress_stage(mag: torch.Tensor, sector: torch.Tensor, low: torch.Tensor, high: torch.Tensor,
+                    rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+    """Stage 2: uint8 NMS survivors with ``m > low`` (bit 0) and of those the strong ones,
+    ``m > high`` (bit 1), on the image plus a 1-pixel ring (0 on the ring, from the int32 masks
+    ``rows``/``cols``). Deciding "strong" here, where ``m`` is read anyway, spares the next
+    stage a second read of the int32 magnitude."""
     H, W = mag.shape[-2] - 4, mag.shape[-1] - 4
     m = mag[..., 1:H + 3, 1:W + 3]
-    return (_select_maxima(mag, sector[..., 1:H + 3, 1:W + 3]) & _gt(m, low) & rows & cols & 1).to(torch.uint8)
+    cand = _select_maxima(mag, sector[..., 1:H + 3, 1:W + 3]) & _gt(m, low) & rows & cols & 1
+    return (cand | ((_gt(m, high) & cand) << 1)).to(torch.uint8)
 
 
-def _code_stage(cand: torch.Tensor, mag: torch.Tensor, high: torch.Tensor) -> torch.Tensor:
-    """Stage 3: candidates with their ring and the magnitude -> uint8 link code on the image."""
-    H, W = mag.shape[-2] - 4, mag.shape[-1] - 4
-    strong = (_gt(mag[..., 2:H + 2, 2:W + 2], high) & 1).to(torch.uint8) & cand[..., 1:H + 1, 1:W + 1]
-    return _link_code_valid(cand, strong)
+def _code_stage(marked: torch.Tensor) -> torch.Tensor:
+    """Stage 3: stage 2's marks with their ring -> uint8 link code on the image. In int32 (the
+    compiled kernel vectorises it; uint8 arithmetic it did not), cast once at the end."""
+    H, W = marked.shape[-2] - 2, marked.shape[-1] - 2
+    bits = marked.to(torch.int32)
+    strong = (bits[..., 1:H + 1, 1:W + 1] >> 1) & 1
+    return _link_code_valid(bits & 1, strong).to(torch.uint8)
 
 
 def _inside_masks(H: int, W: int, ring: int, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -611,8 +617,7 @@ def _dense_stage(image: torch.Tensor, low: torch.Tensor, high: torch.Tensor, ksi
     pad = ksize // 2 + 2
     padded = _pad_replicate(image.to(torch.uint8), pad, pad)
     mag, sector = gradient(padded, ksize, l2, *_inside_masks(H, W, 2, image.device))
-    cand = suppress(mag, sector, low, *_inside_masks(H, W, 1, image.device))
-    return code(cand, mag, high)
+    return code(suppress(mag, sector, low, high, *_inside_masks(H, W, 1, image.device)))
 
 
 def _round_half_even_div16(v: torch.Tensor) -> torch.Tensor:
