@@ -43,7 +43,7 @@ from wirenet.detection import Detection
 from wirenet.heads import Frame, SoftDetections, hough_average, peak_subpixel, soft_argmax
 from wirenet.ops.canny import Canny
 from wirenet.ops.fft_highpass import fft_highpass
-from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen
+from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen, use_compiled
 from wirenet.ops.gaussian_blur import GaussianBlur
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.hough_probabilistic import hough_lines_probabilistic
@@ -112,7 +112,8 @@ class WidthScaledHighPass(nn.Module):
         radius = self.radius * (width / paper.PAPER_IMAGE_SIZE[0]) if self.scale_with_width else self.radius
         radius = radius.clamp(min=0)
         radius = radius + (torch.round(radius) - radius).detach()  # the reference's integer radius
-        return fft_highpass(image, radius.to(image.device), to_uint8=self.to_uint8)
+        # the compiled tail (same values) on large CPU images; it is not used where gradients are tracked
+        return fft_highpass(image, radius.to(image.device), to_uint8=self.to_uint8, compiled=use_compiled(image))
 
     def extra_repr(self) -> str:
         return (f"radius={float(self.radius.detach()):g}, to_uint8={self.to_uint8!r}, "
