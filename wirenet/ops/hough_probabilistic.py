@@ -25,6 +25,7 @@ Example:
 from __future__ import annotations
 
 import math
+import threading
 from typing import NamedTuple
 
 import numpy as np
@@ -76,16 +77,20 @@ _DRAWS = np.zeros(0, np.uint64)
 _STATE = (1 << 64) - 1
 
 
+_DRAWS_LOCK = threading.Lock()  # the draws and the state they end at change together
+
+
 def _generator_outputs(count: int) -> np.ndarray:
     global _DRAWS, _STATE
-    if _DRAWS.size < count:
-        more = [0] * (max(count, 2 * _DRAWS.size) - _DRAWS.size)
-        state, multiplier, low32 = _STATE, _RNG_MULTIPLIER, _LOW32
-        for k in range(len(more)):
-            state = (state & low32) * multiplier + (state >> 32)
-            more[k] = state & low32
-        _DRAWS, _STATE = np.concatenate([_DRAWS, np.asarray(more, np.uint64)]), state
-    return _DRAWS[:count]
+    with _DRAWS_LOCK:
+        if _DRAWS.size < count:
+            more = [0] * (max(count, 2 * _DRAWS.size) - _DRAWS.size)
+            state, multiplier, low32 = _STATE, _RNG_MULTIPLIER, _LOW32
+            for k in range(len(more)):
+                state = (state & low32) * multiplier + (state >> 32)
+                more[k] = state & low32
+            _DRAWS, _STATE = np.concatenate([_DRAWS, np.asarray(more, np.uint64)]), state
+        return _DRAWS[:count]
 
 
 def opencv_visit_order(count: int) -> torch.Tensor:
@@ -243,12 +248,12 @@ def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int
     # angle's votes stay in its own row of the accumulator, which keeps the counting in cache.
     total = None
     for start in range(0, count, step):
-        votes = torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
-        total = votes if total is None else total.add_(votes)
+        counted = torch.bincount(cells(points[start:start + step], all_angles).flatten(), minlength=num_cells)
+        total = counted if total is None else total.add_(counted)
     hot_angles = torch.nonzero(total.view(num_angle, -1).amax(dim=1) >= threshold, as_tuple=True)[0]
     hot = total >= threshold if hot_angles.numel() else None
     angle_dtype = torch.int16 if num_angle <= torch.iinfo(torch.int16).max else torch.int32
-    votes = torch.zeros(count, dtype=torch.long, device=device)  # per point
+    votes = torch.zeros(count, dtype=torch.long, device=device)  # live votes per point
     angle, cell = [torch.zeros(0, dtype=angle_dtype, device=device)], [torch.zeros(0, dtype=torch.int32, device=device)]
     # Only the angles with a cell that can reach the threshold are voted again, in visiting order.
     step = max(1, _PAIRS_PER_CHUNK // max(hot_angles.numel(), 1))
