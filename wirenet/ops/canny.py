@@ -607,7 +607,7 @@ def _dense_stage(image: torch.Tensor, low: torch.Tensor, high: torch.Tensor, ksi
     """8-bit ``(B, 1, H, W)`` image -> uint8 link code (candidates, strong, links).
 
     Three stages with plain slices only (no masked loads once compiled), each materialising
-    its output: (magnitude, sector), candidates, link code. ``low``/``high`` are int32
+    its output: (magnitude, sector), candidates marked strong or not, link code. ``low``/``high`` are int32
     ``(B, 1, 1, 1)`` thresholds in the magnitude's domain, clamped to [-1, 2**31 - 1] so the
     sign-shift comparisons cannot overflow; ``stages`` optionally replaces the three stage
     functions (by their compiled versions).
