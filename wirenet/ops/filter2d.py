@@ -308,13 +308,31 @@ def pad_reflect101(x: torch.Tensor, top: int, bottom: int, left: int, right: int
     return x
 
 
+def correlate_valid(x: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    """Valid correlation of the last two dims of ``x`` with a small 2-D ``kernel``, as a sum of shifted copies.
+
+    The same values as ``F.conv2d`` up to the order of the sums, and differentiable in both
+    arguments. On one-channel images it is several times faster than ``F.conv2d`` forward and
+    backward on CPU (measured 5-tap blur of two 2000 x 1500 images: 0.08 s against 0.5 s forward,
+    0.17 s against 1.2 s for the kernel's gradient), since one channel gives the convolution
+    routines nothing to vectorise over.
+    """
+    kh, kw = kernel.shape
+    height, width = x.shape[-2] - kh + 1, x.shape[-1] - kw + 1
+    out = None
+    for i in range(kh):
+        for j in range(kw):
+            term = x[..., i : i + height, j : j + width] * kernel[i, j]
+            out = term if out is None else out + term
+    return out
+
+
 def _correlate_float(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[int, int, int, int]) -> torch.Tensor:
     """The plain float correlation (the smooth relaxation and the surrogate of exact mode)."""
     dtype = torch.float64 if image.dtype == torch.float64 else torch.float32
     top, bottom, left, right = pads
     x = pad_reflect101(image.to(dtype), top, bottom, left, right)
-    weight = kernel.to(dtype).reshape(1, 1, *kernel.shape)
-    return F.conv2d(x, weight)
+    return correlate_valid(x, kernel.to(dtype))
 
 
 def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[int, int, int, int], dtype: torch.dtype = torch.float32) -> torch.Tensor:

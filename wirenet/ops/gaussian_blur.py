@@ -9,11 +9,10 @@ import struct
 from fractions import Fraction
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
-from wirenet.ops.filter2d import CompiledKernel, pad_reflect101, shifted_sum, use_compiled
+from wirenet.ops.filter2d import CompiledKernel, correlate_valid, pad_reflect101, shifted_sum, use_compiled
 
 __all__ = [
     "gaussian_blur",
@@ -368,8 +367,8 @@ def _blur_float(image: torch.Tensor, kx: torch.Tensor, ky: torch.Tensor) -> torc
     dtype = torch.float64 if image.dtype == torch.float64 else torch.float32
     rx, ry = kx.numel() // 2, ky.numel() // 2
     x = pad_reflect101(image.to(dtype), ry, ry, rx, rx)
-    x = F.conv2d(x, kx.to(image.device, dtype).reshape(1, 1, 1, -1))
-    return F.conv2d(x, ky.to(image.device, dtype).reshape(1, 1, -1, 1))
+    x = correlate_valid(x, kx.to(image.device, dtype).reshape(1, -1))
+    return correlate_valid(x, ky.to(image.device, dtype).reshape(-1, 1))
 
 
 def _as_sigma(sigma, name: str) -> tuple[float, float | torch.Tensor]:
