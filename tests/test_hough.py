@@ -124,6 +124,34 @@ def test_gradient_reaches_the_pixels_that_are_zero():
     assert float(check.grad[0, 0, :, 8].min()) == 1.0 and float(check.grad[0, 0, :, 3].abs().max()) == 0.0
 
 
+@pytest.mark.slow
+def test_compiled_backward_equals_eager(monkeypatch):
+    """The weighted votes' compiled backward (used from 256 k pixels on the CPU), forced on a
+    300 x 400 map, gives the eager transpose's values exactly, rounded and soft ρ, so the bins a
+    pixel reads are the ones it voted into (compiling takes 10-30 s, hence slow)."""
+    import wirenet.ops.filter2d as filter2d_module
+    import wirenet.ops.hough as hough_module
+    from wirenet.ops.filter2d import CompiledKernel
+    from wirenet.ops.segments import vertical_band
+
+    monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
+    thetas = vertical_band(10.0)
+    generator = torch.Generator().manual_seed(3)
+    edges = torch.rand(2, 1, 300, 400, generator=generator) * (torch.rand(2, 1, 300, 400, generator=generator) < 0.1)
+    upstream = torch.randn(2, thetas.numel(), hough_grid(300, 400, thetas=thetas).num_rho, generator=generator)
+    for soft_rho in (True, False):
+        grads = []
+        for kernel in (CompiledKernel(hough_module._votes_transpose), None):
+            monkeypatch.setattr(hough_module, "_VOTES_TRANSPOSE_COMPILED", kernel or (lambda *args: None))
+            check = edges.clone().requires_grad_(True)
+            (hough_accumulator(check, thetas=thetas, soft_rho=soft_rho, weighted=True) * upstream).sum().backward()
+            grads.append(check.grad)
+            if kernel is not None:
+                assert kernel.compiled is not None and not kernel.failed
+        assert torch.equal(grads[0], grads[1])
+        assert float(grads[1].abs().max()) > 0
+
+
 def test_bad_input():
     with pytest.raises(ValueError, match="edges must have shape"):
         hough_accumulator(torch.zeros(5, 5))

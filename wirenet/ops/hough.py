@@ -31,6 +31,7 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_image_batch
+from wirenet.ops.filter2d import CompiledKernel, use_compiled
 
 __all__ = ["HoughGrid", "hough_grid", "hough_accumulator", "hough_peaks", "hough_lines", "HoughAccumulator"]
 
@@ -174,27 +175,52 @@ class _WeightedVotes(torch.autograd.Function):
     @staticmethod
     def backward(ctx, grad_acc):
         grid = ctx.grid
-        batch, height, width = ctx.shape
+        _, height, width = ctx.shape
         device = grad_acc.device
-        xf = torch.arange(width, device=device, dtype=torch.float32)
-        yf = torch.arange(height, device=device, dtype=torch.float32)
-        grad_map = torch.zeros(batch, height, width, dtype=grad_acc.dtype, device=device)
-        for t in range(grid.thetas.numel()):  # one angle at a time bounds the memory at (B, H, W)
-            # the forward pass's float32 operations (two rounded products, one rounded sum; a
-            # product rounds the same in a row vector as in the full grid), so each pixel reads
-            # the bins it voted into
-            r_float = yf[:, None] * grid.tab_sin[t] + xf[None, :] * grid.tab_cos[t]
-            row = grad_acc[:, t]
-            if ctx.soft_rho:
-                low = torch.floor(r_float)
-                frac = (r_float - low).to(grad_acc.dtype)
-                idx = low.long().add_(grid.rho_offset).flatten()
-                below = row[:, idx].view(batch, height, width)
-                above = row[:, 1:][:, idx].view(batch, height, width)  # bin idx + 1
-                grad_map += below + (above - below) * frac
-            else:
-                grad_map += row[:, torch.round(r_float).long().add_(grid.rho_offset).flatten()].view(batch, height, width)
+        yf = torch.arange(height, device=device, dtype=torch.float32)[:, None]
+        xf = torch.arange(width, device=device, dtype=torch.float32)[None, :]
+        args = (grad_acc, grid.tab_sin, grid.tab_cos, yf, xf, grid.rho_offset, grid.thetas.numel(), ctx.soft_rho)
+        grad_map = None
+        image_like = grad_acc.new_zeros(()).expand(height, width)  # the map's size and device, no memory
+        if grid.thetas.numel() <= _COMPILED_MAX_ANGLES and use_compiled(image_like):
+            grad_map = _VOTES_TRANSPOSE_COMPILED(*args)
+        if grad_map is None:
+            grad_map = _votes_transpose(*args)
         return grad_map.to(ctx.map_dtype), None, None, None
+
+
+def _votes_transpose(grad_acc: torch.Tensor, tab_sin: torch.Tensor, tab_cos: torch.Tensor, yf: torch.Tensor,
+                     xf: torch.Tensor, rho_offset: int, num_theta: int, soft_rho: bool) -> torch.Tensor:
+    """The votes' transpose: ``(B, H, W)``, each pixel's sum over the angles of ``grad_acc`` at the bins it votes into.
+
+    ``yf`` is ``(H, 1)`` and ``xf`` ``(1, W)`` float32. The forward pass's float32 operations (two
+    rounded products, one rounded sum; a product rounds the same in a row vector as in the full
+    grid), so each pixel reads the bins it voted into. One angle at a time bounds the eager
+    path's memory at a few ``(B, H, W)``; compiled, the loop is one pass over the image.
+    """
+    out = None
+    for t in range(num_theta):
+        r_float = yf * tab_sin[t] + xf * tab_cos[t]
+        row = grad_acc[:, t]
+        if soft_rho:
+            low = torch.floor(r_float)
+            frac = (r_float - low).to(grad_acc.dtype)
+            idx = low.long() + rho_offset
+            below, above = row[:, idx], row[:, idx + 1]
+            term = below + (above - below) * frac
+        else:
+            term = row[:, torch.round(r_float).long() + rho_offset]
+        out = term if out is None else out + term
+    return out
+
+
+#: The compiled transpose unrolls its loop over the angles: for near-vertical bands (tens of
+#: angles), not for the full half-turn.
+_COMPILED_MAX_ANGLES = 32
+#: One pass instead of about ten per angle: the weighted votes' backward at 2000 x 1500, 21
+#: angles, batch 2, took 2.7 s eager and 0.6 s compiled, with the same values (inductor keeps the
+#: products and sums separately rounded; tests/test_hough.py compares both paths).
+_VOTES_TRANSPOSE_COMPILED = CompiledKernel(_votes_transpose)
 
 
 def _accumulate(b: torch.Tensor, y: torch.Tensor, x: torch.Tensor, values: torch.Tensor | None, batch: int,
