@@ -223,6 +223,25 @@ def test_non_max_suppression_matches_cv2(img, aperture, l2):
     np.testing.assert_array_equal(keep[0, 0].numpy(), ref)
 
 
+@settings(max_examples=examples(30), deadline=None)
+@given(img=_images(max_side=40), aperture=st.sampled_from([3, 5]), l2=st.booleans(), low=st.floats(0, 400))
+def test_surrogate_marks_are_the_survivors_and_the_candidates(img, aperture, l2, low):
+    # The surrogate reads the NMS survivors and the candidates off the exact forward's first two
+    # stages run with the thresholds (-1, low): bit 0 must be cv2's NMS mask (see above), bit 1
+    # the survivors above low.
+    x = torch.from_numpy(img)[None, None]
+    low_i, _ = canny_module._integer_thresholds(torch.tensor([low], dtype=torch.float64),
+                                                torch.tensor([low], dtype=torch.float64), aperture, l2)
+    marked = canny_module._dense_integer(x, torch.full_like(low_i, -1), low_i, aperture, l2, False, link=False)
+    interior = marked[0, 0, 1:-1, 1:-1]
+    assert not bool(marked[0, 0, [0, -1]].any()) and not bool(marked[0, 0, :, [0, -1]].any())
+    survivors = _reference_opencv_canny(img, 0, 0, aperture, l2) > 0
+    np.testing.assert_array_equal((interior & 1).numpy() != 0, survivors)
+    dx, dy = sobel(x, ksize=aperture)
+    above = (gradient_magnitude(dx, dy, l2_gradient=l2) > int(low_i))[0, 0].numpy()
+    np.testing.assert_array_equal((interior & 2).numpy() != 0, survivors & above)
+
+
 @settings(max_examples=examples(40), deadline=None)
 @given(h=st.integers(1, 48), w=st.integers(1, 48), density=st.floats(0.05, 0.9), strong_density=st.floats(0, 0.1),
        seed=st.integers(0, 2**32 - 1), batch=st.integers(1, 3))

@@ -603,21 +603,24 @@ def _inside_masks(H: int, W: int, ring: int, device) -> tuple[torch.Tensor, torc
 
 
 def _dense_stage(image: torch.Tensor, low: torch.Tensor, high: torch.Tensor, ksize: int, l2: bool,
-                 stages=None) -> torch.Tensor:
+                 stages=None, *, link: bool = True) -> torch.Tensor:
     """8-bit ``(B, 1, H, W)`` image -> uint8 link code (candidates, strong, links).
 
     Three stages with plain slices only (no masked loads once compiled), each materialising
     its output: (magnitude, sector), candidates marked strong or not, link code. ``low``/``high`` are int32
     ``(B, 1, 1, 1)`` thresholds in the magnitude's domain, clamped to [-1, 2**31 - 1] so the
     sign-shift comparisons cannot overflow; ``stages`` optionally replaces the three stage
-    functions (by their compiled versions).
+    functions (by their compiled versions). ``link=False`` stops after the second stage: its
+    marks on the image plus a 1-pixel ring (bit 0: NMS survivor with ``m > low``; bit 1: also
+    ``m > high``).
     """
     gradient, suppress, code = stages or (_gradient_stage, _suppress_stage, _code_stage)
     H, W = image.shape[-2:]
     pad = ksize // 2 + 2
     padded = _pad_replicate(image.to(torch.uint8), pad, pad)
     mag, sector = gradient(padded, ksize, l2, *_inside_masks(H, W, 2, image.device))
-    return code(suppress(mag, sector, low, high, *_inside_masks(H, W, 1, image.device)))
+    marked = suppress(mag, sector, low, high, *_inside_masks(H, W, 1, image.device))
+    return code(marked) if link else marked
 
 
 def _round_half_even_div16(v: torch.Tensor) -> torch.Tensor:
@@ -629,21 +632,25 @@ def _round_half_even_div16(v: torch.Tensor) -> torch.Tensor:
 
 def _dense(img, low_t, high_t, ksize, l2, use_compile):
     """Threshold values -> link code, through the compiled stages for large inputs."""
+    return _dense_integer(img, *_integer_thresholds(low_t, high_t, ksize, l2), ksize, l2, use_compile)
+
+
+def _dense_integer(img, low_i, high_i, ksize, l2, use_compile, *, link: bool = True):
+    """:func:`_dense_stage` with int32 thresholds, through the compiled stages for large inputs."""
     global _compiled_stages, _compile_broken
     if use_compile is None:
         use_compile = img.shape[-1] * img.shape[-2] >= _COMPILE_MIN_PIXELS
-    low_i, high_i = _integer_thresholds(low_t, high_t, ksize, l2)
     if use_compile and not _compile_broken:
         try:
             if _compiled_stages is None:
                 _compiled_stages = tuple(torch.compile(f, dynamic=False)
                                          for f in (_gradient_stage, _suppress_stage, _code_stage))
-            return _dense_stage(img, low_i, high_i, ksize, l2, _compiled_stages)
+            return _dense_stage(img, low_i, high_i, ksize, l2, _compiled_stages, link=link)
         except Exception as exc:  # no compiler toolchain, unsupported backend, ...
             _compile_broken = True
             warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); Canny falls back to eager",
                           RuntimeWarning, stacklevel=3)
-    return _dense_stage(img, low_i, high_i, ksize, l2)
+    return _dense_stage(img, low_i, high_i, ksize, l2, link=link)
 
 
 def _thresholds(low, high, batch: int, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -768,7 +775,7 @@ def _width(temperature: float | None, relative_temperature: float, high_t: torch
     return (relative_temperature * high_t).clamp(min=1.0)
 
 
-def _canny_surrogate(x, low_t, high_t, low_i, ksize, l2, width, eps):
+def _canny_surrogate(x, low_t, high_t, low_i, ksize, l2, width, eps, use_compile=None):
     """Smooth stand-in whose gradient the exact forward borrows (straight-through).
 
     ``edge ~ nms * sigmoid((g - low) / T) * sigmoid((M - high) / T)`` with the exact NMS mask,
@@ -783,13 +790,12 @@ def _canny_surrogate(x, low_t, high_t, low_i, ksize, l2, width, eps):
     dx, dy = _sobel_pair(x, ksize)
     g = _smooth_norm(dx, dy, l2, eps)
     with torch.no_grad():
-        gi = dx.round().to(torch.int32), dy.round().to(torch.int32)
-        if ksize == 7:
-            gi = _round_half_even_div16(gi[0]).to(torch.int32), _round_half_even_div16(gi[1]).to(torch.int32)
-        magnitude = gradient_magnitude(*gi, l2_gradient=l2)
-        nms = _nms_keep(magnitude, *gi)
-        candidates = nms & (magnitude > low_i)
-        pix, root, _ = _component_roots(_link_code(candidates, torch.zeros_like(candidates)))
+        # the exact forward's first two stages with the thresholds (-1, low): bit 0 marks every
+        # NMS survivor (m >= 0 > -1), bit 1 the candidates; then their link code, no strong bit
+        marked = _dense_integer(x.detach(), torch.full_like(low_i, -1), low_i, ksize, l2, use_compile, link=False)
+        interior = marked[..., 1:-1, 1:-1]
+        nms, candidates = (interior & 1) != 0, (interior & 2) != 0
+        pix, root, _ = _component_roots(_link_code_valid((marked >> 1) & 1, torch.zeros_like(interior)))
     flat = g.reshape(-1)
     largest = flat.new_zeros(pix.numel() + 1).scatter_reduce(0, root, flat[pix], reduce="amax", include_self=False)
     on_candidates = torch.zeros_like(flat).index_put((pix,), largest[root]).view_as(g)
@@ -911,7 +917,7 @@ def canny(
         low_t, high_t = torch.minimum(low_t, high_t), torch.maximum(low_t, high_t)
         low_i, _ = _integer_thresholds(lo, hi, aperture_size, l2_gradient)
         width = _width(temperature, relative_temperature, high_t)
-        sur = 255 * _canny_surrogate(x, low_t, high_t, low_i, aperture_size, l2_gradient, width, eps)
+        sur = 255 * _canny_surrogate(x, low_t, high_t, low_i, aperture_size, l2_gradient, width, eps, use_compile)
         out = out + (sur - sur.detach())
     return out
 
