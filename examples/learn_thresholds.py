@@ -10,6 +10,12 @@ validation (the rest), runs ``wirenet learn`` (gradient) and ``wirenet learn --s
 (the same number of pipeline evaluations; both with ``--augment exposure`` unless told otherwise), writes the hand-set values as a params file too, and
 runs each on the test sessions as ``wirenet detect --params`` does (:func:`wirenet.learn.params_engine`). Prints the before/after table
 (validation and test detection rates per view) and the test sessions in the Table IX layout.
+
+One random search is a draw of a few candidates, and which of them the validation set picks is
+luck too: ``--random-seeds N`` runs it N times (seeds ``--learn-seed``, ``+ 1``, ...; by default
+``--learn-seed`` is ``--seed``, the twin's) and prints
+the mean, lowest and highest test rate (the Table IX rows of ``*-random`` pool the N runs, i.e.
+their mean). ``--searches random`` runs that baseline alone.
 """
 
 from __future__ import annotations
@@ -71,17 +77,23 @@ def run(args: argparse.Namespace, root: Path) -> None:
         results = []
         for preset in args.presets:
             files = {"hand": hand_set_params(preset, args.views, split / f"{preset}-hand.json")}
-            for search in ("gradient", "random"):
-                out = split / f"{preset}-{search}.json"
+            runs = [("gradient", 0)] if "gradient" in args.searches else []
+            runs += [("random", k) for k in range(args.random_seeds)] if "random" in args.searches else []
+            for search, k in runs:
+                learn_seed = args.seed if args.learn_seed is None else args.learn_seed
+                learn_seed += k
+                kind = search if learn_seed == args.seed else f"{search} seed {learn_seed}"
+                out = split / (f"{preset}-{search}.json" if learn_seed == args.seed
+                               else f"{preset}-{search}-seed{learn_seed}.json")
                 start = time.perf_counter()
                 code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--preset", preset,
                                 "--out", str(out), "--search", search, "--epochs", str(args.epochs),
-                                "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--no-progress",
+                                "--batch-size", str(args.batch_size), "--seed", str(learn_seed), "--no-progress",
                                 "--augment", args.augment, "--lr-scale", str(args.lr_scale)])
                 if code:
                     raise SystemExit(code)
-                print(f"[{tag}] {preset} {search}: {time.perf_counter() - start:.0f} s", flush=True)
-                files[search] = out
+                print(f"[{tag}] {preset} {kind}: {time.perf_counter() - start:.0f} s", flush=True)
+                files[kind] = out
             for kind, params_file in files.items():
                 rows = detect_rows(test_dir, params_file)
                 results.append(rows)
@@ -99,6 +111,7 @@ def run(args: argparse.Namespace, root: Path) -> None:
     print("\n### before / after (validation rate during learning; test rate on the held-out sessions)\n")
     print("| split | preset | params | view | val rate % | test rate % | evaluations | best epoch |")
     print("|---|---|---|---|---|---|---|---|")
+    random_rates: dict[tuple[str, str, str], list[float]] = {}
     for tag, preset, kind, info, rows, test_dir in summary:
         by_view = {}
         pairs = metrics.match_labels(rows, metrics.load_labels(test_dir / "labels.csv"), labels_root=test_dir)
@@ -109,9 +122,17 @@ def run(args: argparse.Namespace, root: Path) -> None:
             right, images = by_view.get(view, (0, 0))
             t = info.get(view, {})
             val = t.get("val_rate", t.get("hand_set_val_rate"))
+            rate = 100 * right / images if images else float("nan")
             print(f"| {tag} | {preset} | {kind} | {view} | {'' if val is None else f'{val:.1f}'} | "
-                  f"{100 * right / images if images else float('nan'):.1f} | {t.get('evaluations', 0)} | "
-                  f"{t.get('best_epoch', 0)} |")
+                  f"{rate:.1f} | {t.get('evaluations', 0)} | {t.get('best_epoch', 0)} |")
+            if kind.startswith("random"):
+                random_rates.setdefault((tag, preset, view), []).append(rate)
+    if args.random_seeds > 1:
+        print(f"\n### random search over {args.random_seeds} seeds: test rate % (mean, lowest, highest)\n")
+        print("| split | preset | view | mean | lowest | highest |")
+        print("|---|---|---|---|---|---|")
+        for (tag, preset, view), rates in random_rates.items():
+            print(f"| {tag} | {preset} | {view} | {sum(rates) / len(rates):.1f} | {min(rates):.1f} | {max(rates):.1f} |")
 
 
 if __name__ == "__main__":
@@ -128,6 +149,14 @@ if __name__ == "__main__":
     parser.add_argument("--augment", choices=learn.AUGMENTS, default="exposure",
                         help="wirenet learn --augment, for both searches (default exposure)")
     parser.add_argument("--lr-scale", type=float, default=1.0, help="wirenet learn --lr-scale")
+    parser.add_argument("--searches", nargs="+", choices=learn.SEARCHES, default=list(learn.SEARCHES),
+                        help="which searches to run (default both; the hand-set values are always tested)")
+    parser.add_argument("--learn-seed", type=int,
+                        help="wirenet learn --seed (data order, augmentation, random draws; default --seed, "
+                             "which also renders the twin)")
+    parser.add_argument("--random-seeds", type=int, default=1,
+                        help="run random search this many times, with seeds --seed, --seed + 1, ...: one run's "
+                             "result is a lottery ticket, their mean is what the method can be expected to give")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.dir:
