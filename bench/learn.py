@@ -22,11 +22,9 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _timing import opencv_loop, report_best_of  # noqa: E402  (beside this script)
 from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
 
 IMPLS = ("opencv", "torch-forward", "torch-step")
@@ -64,7 +63,7 @@ def worker(args: argparse.Namespace) -> None:
     import cv2
     import torch
 
-    from wirenet import learn, reference, synth
+    from wirenet import learn, synth
 
     torch.set_num_threads(args.threads)
     cv2.setNumThreads(args.threads)
@@ -72,11 +71,7 @@ def worker(args: argparse.Namespace) -> None:
     truth = torch.from_numpy(np.load(args.truth))
     camera = synth.view_camera(args.view)
     if args.impl == "opencv":
-        params = reference.paper_params(args.preset, args.view)
-
-        def run() -> None:
-            for frame in frames:
-                reference.detect(frame, camera, params)
+        run = opencv_loop(args.preset, args.view, frames)
     else:
         pipeline = learn.build_learnable(args.preset, args.view, camera)
         learn._freeze_fixed(pipeline)
@@ -98,17 +93,7 @@ def worker(args: argparse.Namespace) -> None:
                 optimizer.step()
                 learn.project_(pipeline)
 
-    start = time.perf_counter()
-    run()
-    first = time.perf_counter() - start
-    best = float("inf")
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - start)
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    print(json.dumps(dict(ms_per_image=best * 1000 / len(frames), first_call_ms=first * 1000 / len(frames),
-                          peak_memory_mb=peak)))
+    report_best_of(run, args.repeats, len(frames))
 
 
 def main() -> None:

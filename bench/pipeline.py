@@ -22,11 +22,9 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import resource
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +32,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from _timing import opencv_loop, report_best_of  # noqa: E402  (beside this script)
 from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
 
 def render(view: str, width: int, height: int, count: int, folder: Path) -> Path:
@@ -54,7 +53,7 @@ def worker(args: argparse.Namespace) -> None:
     import cv2
     import torch
 
-    from wirenet import reference, synth
+    from wirenet import synth
     from wirenet.pipeline import build_pipeline, detect_batch
 
     if args.threads:
@@ -64,11 +63,7 @@ def worker(args: argparse.Namespace) -> None:
     camera = synth.view_camera(args.view)
     device = torch.device(args.device)
     if args.impl == "opencv":
-        params = reference.paper_params(args.preset, args.view)
-
-        def run() -> None:
-            for frame in frames:
-                reference.detect(frame, camera, params)
+        run = opencv_loop(args.preset, args.view, frames)
 
         sync = lambda: None  # noqa: E731
     else:
@@ -85,22 +80,10 @@ def worker(args: argparse.Namespace) -> None:
             for batch in batches:
                 detect_batch(pipeline, batch)
 
-    start = time.perf_counter()
-    run()
-    sync()
-    first = time.perf_counter() - start
-    best = float("inf")
-    for _ in range(args.repeats):
-        start = time.perf_counter()
-        run()
-        sync()
-        best = min(best, time.perf_counter() - start)
+    peak = None
     if args.impl != "opencv" and device.type == "cuda":
-        peak = torch.cuda.max_memory_allocated(device) / 2**20
-    else:
-        peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB on Linux
-    print(json.dumps(dict(ms_per_image=best * 1000 / len(frames), first_call_ms=first * 1000 / len(frames),
-                          peak_memory_mb=peak)))
+        peak = lambda: torch.cuda.max_memory_allocated(device) / 2**20  # noqa: E731
+    report_best_of(run, args.repeats, len(frames), sync=sync, peak_memory_mb=peak)
 
 
 def main() -> None:
