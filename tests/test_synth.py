@@ -15,7 +15,7 @@ from scipy import special
 
 from wirenet import paper
 from wirenet.camera import CameraModel
-from wirenet.synth import (LABEL_COLUMNS, _band_fraction, frame_indices, frame_size, frames_without_wire,
+from wirenet.synth import (LABEL_COLUMNS, _band_fraction, add_wire, frame_indices, frame_size, frames_without_wire,
                            render_frame, render_twin, view_camera)
 from budget import examples
 
@@ -98,6 +98,64 @@ def test_wire_geometry_random_frames(view, session, index, seed):
 def test_wire_geometry_full_size(view):
     # Measured at 4000 x 3000: max |error| 0.14-0.19 px per row, mean below 0.003 px.
     _check_wire_geometry(view, 2, 450, scale=1.0)
+
+
+@settings(max_examples=examples(6), deadline=None)
+@given(view=st.sampled_from(paper.VIEWS), x_frac=st.floats(0.15, 0.85), tilt=st.floats(-0.01, 0.01),
+       width_px=st.floats(0.1, 2.0), psf=st.floats(0.3, 0.8), contrast=st.floats(5.0, 80.0),
+       level=st.integers(0, 150))
+def test_add_wire_draws_the_labelled_line_on_any_background(view, x_frac, tilt, width_px, psf, contrast, level):
+    # In the raw frame, each row's added mass is centred on the distorted line; undistorted by the
+    # installed cv2 it lies on x + tilt (y - yc) in every row and carries contrast x width on the
+    # slant, whatever lies behind it. The lens blur is kept at 0.3 px or more, as a real lens
+    # has: without it a line narrower than a pixel is aliased, and its centroid per row locks to
+    # the pixel grid (0.75 px wide, no blur: 0.16 px off in the raw frame, 0.3 px after the remap).
+    camera = view_camera(view, scale=0.25)
+    width, height = camera.size
+    x = x_frac * width
+    background = np.random.default_rng(level).uniform(level, level + 100, (height, width)).astype(np.float32)
+    drawn = add_wire(background, camera, x, contrast=contrast, tilt=tilt, width_px=width_px, psf_sigma=psf)
+    assert drawn.dtype == np.float32 and drawn.shape == background.shape
+    added = (drawn - background).astype(np.float64)
+    v = np.linspace(-0.2 * height, 1.2 * height, 20 * height)  # the line, sampled densely and distorted
+    xd, yd = camera.distort_pixels(x + tilt * (v - (height - 1) / 2), v)
+    raw_rows = np.arange(5, height - 5)
+    raw_x = np.interp(raw_rows, yd, xd)
+    raw_error = (added[raw_rows] * np.arange(width)).sum(axis=1) / added[raw_rows].sum(axis=1) - raw_x
+    assert np.abs(raw_error).max() < 0.25 and abs(raw_error.mean()) < 0.05, (np.abs(raw_error).max(), raw_error.mean())
+    diff = cv2.undistort(added, camera.K, camera.dist_coeffs)
+    rows = np.arange(height)
+    label = x + tilt * (rows - (height - 1) / 2)
+    cols = np.floor(label).astype(int)[:, None] + np.arange(-6, 8)
+    inside = (cols.min(axis=1) >= 0) & (cols.max(axis=1) < width)
+    window = diff[rows[inside][:, None], cols[inside]]
+    mass = window.sum(axis=1)
+    keep = mass > 0.5 * contrast * width_px
+    assert keep.sum() >= 0.95 * height, f"the wire shows in only {keep.sum()} of {height} rows"
+    centroid = (window * cols[inside]).sum(axis=1)[keep] / mass[keep]
+    error = centroid - label[inside][keep]
+    assert np.abs(error).max() < 0.5 and abs(error.mean()) < 0.05, (np.abs(error).max(), error.mean())
+    assert np.median(mass[keep]) / contrast == pytest.approx(width_px * math.hypot(1, tilt), rel=0.02)
+
+
+def test_add_wire_contrast_per_row_and_bad_arguments():
+    camera = view_camera("RtoR", scale=0.1)
+    width, height = camera.size
+    flat = np.zeros((height, width), np.uint8)
+    profile = np.linspace(0.0, 20.0, height)  # a wire that brightens down the frame
+    added = add_wire(flat, camera, width / 2, contrast=profile, width_px=0.5).sum(axis=1)
+    assert added[5] < added[height // 2] < added[-5]
+    assert added[height // 2] == pytest.approx(profile[height // 2] * 0.5, rel=0.05)
+    with pytest.raises(ValueError, match="camera 'C2' is 400 x 300 but the image is 300 x 400"):
+        add_wire(flat.T, camera, 10.0, contrast=5.0)
+    with pytest.raises(ValueError, match=r"contrast must be a finite number or an array of shape \(300,\)"):
+        add_wire(flat, camera, 10.0, contrast=np.ones(5))
+    with pytest.raises(ValueError, match="width_px must be > 0"):
+        add_wire(flat, camera, 10.0, contrast=5.0, width_px=0)
+    with pytest.raises(ValueError, match="x must be a finite number"):
+        add_wire(flat, camera, float("nan"), contrast=5.0)
+    with pytest.raises(ValueError, match=r"image must be an \(H, W\) real grey image"):
+        add_wire(np.zeros((height, width, 3)), camera, 10.0, contrast=5.0)
 
 
 @pytest.mark.parametrize("scale", [0.25, 0.5])

@@ -80,8 +80,8 @@ from scipy import special
 from wirenet import paper
 from wirenet.camera import CameraModel
 
-__all__ = ["render_twin", "render_frame", "frame_size", "frame_indices", "frames_without_wire", "view_camera",
-           "LABEL_COLUMNS"]
+__all__ = ["render_twin", "render_frame", "add_wire", "frame_size", "frame_indices", "frames_without_wire",
+           "view_camera", "LABEL_COLUMNS"]
 
 #: Columns of ``labels.csv``: contract 4's ``file,x`` first, then the rest of the ground truth.
 LABEL_COLUMNS: tuple[str, ...] = (
@@ -445,6 +445,60 @@ def _wire_coverage(camera: CameraModel, x_mid: float, tilt: float, wire_width: f
     fraction = _band_fraction(d0, gx, gy, wire_width, psf_sigma)
     hit = fraction > 1e-7
     return rows[hit], cols[hit], fraction[hit]
+
+
+def add_wire(image: np.ndarray, camera: CameraModel, x: float, *, contrast: float | np.ndarray, tilt: float = 0.0,
+             width_px: float = 0.46, psf_sigma: float = 0.5) -> np.ndarray:
+    """Draw a thin plumb wire into any grey image, through the camera's distortion.
+
+    The wire is the straight band of the undistorted frame through ``x`` at the middle row, as
+    :func:`render_frame` draws it: every raw pixel near it gets ``contrast`` grey levels times the
+    fraction of the pixel the PSF-blurred band covers (exact area integration), so a 0.46 px
+    wire of contrast 10 raises its pixels by about 3 to 5 levels. Use it to test a detector on
+    one's own walls (``bench/real_texture.py`` does so on photographs).
+
+    Args:
+        image: ``(H, W)`` grey image, any real dtype; the camera's size must be ``(W, H)``.
+        camera: the camera whose raw frame ``image`` is.
+        x: the wire's x at the middle row ``(H - 1) / 2`` of ``cv2.undistort(image, K, D)``'s frame.
+        contrast: grey levels the wire adds where it covers a whole pixel (negative: a dark
+            wire); a number, or an ``(H,)`` array giving it per raw row (a wire whose lighting
+            changes down the shaft).
+        tilt: ``dx/dy`` of the wire in the undistorted frame.
+        width_px: the wire's width in pixels (the twin's is 0.44-0.48 at 4000 px).
+        psf_sigma: the lens's Gaussian blur in pixels, applied to the wire alone.
+
+    Returns:
+        ``(H, W)`` float32: the image with the wire added, unclipped, before any noise.
+
+    Example:
+        >>> cam = view_camera("RtoR", scale=0.05)
+        >>> out = add_wire(np.zeros((150, 200), np.uint8), cam, 100.0, contrast=10.0)
+        >>> out.shape, round(float(out.sum() / 150), 1)   # about contrast x width per row
+        ((150, 200), 4.5)
+    """
+    image = np.asarray(image)
+    if image.ndim != 2 or not np.issubdtype(image.dtype, np.number) or np.issubdtype(image.dtype, np.complexfloating):
+        raise ValueError(f"image must be an (H, W) real grey image, got shape {image.shape} dtype {image.dtype}")
+    height, width = image.shape
+    if tuple(camera.size) != (width, height):
+        raise ValueError(f"camera {camera.name!r} is {camera.size[0]} x {camera.size[1]} but the image is "
+                         f"{width} x {height}: scale the camera first (CameraModel.scaled)")
+    for name, value in (("x", x), ("tilt", tilt), ("width_px", width_px), ("psf_sigma", psf_sigma)):
+        if not isinstance(value, (int, float, np.floating, np.integer)) or isinstance(value, bool) \
+                or not math.isfinite(value):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if width_px <= 0 or psf_sigma < 0:
+        raise ValueError(f"width_px must be > 0 and psf_sigma >= 0, got {width_px!r} and {psf_sigma!r}")
+    gain = np.asarray(contrast, dtype=np.float64)
+    if gain.shape not in ((), (height,)) or not np.isfinite(gain).all():
+        raise ValueError(f"contrast must be a finite number or an array of shape ({height},), "
+                         f"got shape {gain.shape}")
+    out = image.astype(np.float32, copy=True)
+    rows, cols, cover = _wire_coverage(camera, float(x), float(tilt), float(width_px), float(psf_sigma))
+    added = cover * (gain[rows] if gain.ndim else gain)
+    np.add.at(out, (rows, cols), added.astype(np.float32))
+    return out
 
 
 def _psf_blur(image: np.ndarray, sigma: float) -> np.ndarray:
