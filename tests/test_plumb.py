@@ -249,3 +249,40 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
     loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03))
     assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
     assert not bool(plumb_line(tensor, camera)["found"][0])
+
+
+def _gravel_with_a_crack(seed: int, *, wire: bool) -> tuple[np.ndarray, object]:
+    """A photographed gravel wall at 2000 x 1500, a thin dark crack that wanders about x = 700
+    over the middle half of the height, and, with ``wire``, a straight wire at x = 1300."""
+    import cv2
+    import skimage.data
+
+    from wirenet.synth import add_wire
+
+    camera = view_camera("RtoR", scale=0.5)
+    width, height = camera.size
+    rng = np.random.default_rng(seed)
+    wall = cv2.resize(skimage.data.gravel().astype(np.float32), (width, height), interpolation=cv2.INTER_CUBIC)
+    wall = 0.5 * wall + 60
+    path = 700 + np.cumsum(rng.normal(0, 0.3, height))  # 0.3 px per row: locally straight, not over its length
+    crack = -20 * np.exp(-((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
+    crack[: height // 4] = 0
+    crack[3 * height // 4:] = 0
+    wall += crack
+    if wire:
+        wall = add_wire(wall, camera, 1300.0, contrast=40.0, width_px=0.23, psf_sigma=0.3)
+    image = np.clip(np.rint(wall + rng.normal(0, 2, wall.shape)), 0, 255).astype(np.uint8)
+    return image, camera
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_crack_that_wanders_about_a_line_is_not_a_wire(seed):
+    # Its ridge points line up over half the height, enough for the votes (z 17-21), but they fill
+    # the +-1 px band evenly; a wire's crowd within 0.5 px of its line.
+    bare, camera = _gravel_with_a_crack(seed, wire=False)
+    lenient = detect_plumb(bare[None], camera, PlumbParams(point_concentration=0.0))[0]
+    assert lenient.found and abs(lenient.x - 700) < 40, lenient  # what the rule is there for
+    assert not detect_plumb(bare[None], camera)[0].found
+    wired, _ = _gravel_with_a_crack(seed, wire=True)
+    found = detect_plumb(wired[None], camera)[0]
+    assert found.found and abs(found.x - 1300.0) < 0.25, found

@@ -82,6 +82,14 @@ class PlumbParams:
             ropes nearly touch, the line most often taken for a wire in LtoR, is a ridge over a
             short stretch (measured: every such false detection had 0.92-1.0 of its blocks in one
             quarter, the wires found at most 0.82).
+        point_concentration: and at least this share of the weight of the points within 1 px of
+            the line must lie within 0.5 px of it. A taut wire is straight, so its points scatter
+            by their localisation error alone (every line the votes found on 256 twin frames:
+            0.88 or more; wires on photographed walls, ``bench/real_texture.py``: 0.88 or more),
+            while a thin crack that wanders about a straight line over part of the height, whose
+            points fill the band evenly, gave 0.42-0.75 there. Not asked of a line looked for in
+            a window (``window_z_min``): the few points of a faint wire where the last one was
+            scatter more (0.72 for one of ``tests/test_detect.py``'s faint frames).
         refine_halfwidth: points within this distance (image pixels) of the line refine it.
         segments: the height is cut into this many bands; a line's score is the sum over bands of
             ``tanh(votes in the band / (segment_saturation * blocks per band))``, so a line must be
@@ -118,6 +126,7 @@ class PlumbParams:
     z_min: float = 8.0
     support_min: float = 0.05
     support_quarter_share: float = 0.9
+    point_concentration: float = 0.8
     refine_halfwidth: float = 1.5
     segments: int = 8
     segment_saturation: float = 0.05
@@ -343,20 +352,24 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     near = torch.stack([profile.gather(1, (peak_bin + k).clamp(0, bins - 1)[:, None])[:, 0] for k in (-1, 0, 1)], 1)
     x_line = x_line + (near[:, 2] - near[:, 0]) / near.sum(1).clamp_min(1e-6)
 
-    xs, ts, support, share = [], [], [], []
+    xs, ts, support, share, concentration = [], [], [], [], []
     for image in range(batch):
         mine = b == image
-        xi, ti, si, qi = _refine(u[mine], v[mine] - y_mid, weight[mine], row[mine], x_line[image], tilt0[image],
-                                 params.refine_halfwidth, blocks)
+        xi, ti, si, qi, ci = _refine(u[mine], v[mine] - y_mid, weight[mine], row[mine], x_line[image],
+                                     tilt0[image], params.refine_halfwidth, blocks)
         xs.append(xi)
         ts.append(ti)
         support.append(si)
         share.append(qi)
+        concentration.append(ci)
     x_mid = torch.stack(xs)
     tilt = torch.stack(ts)
     support_t = torch.stack(support)
+    straight = torch.stack(concentration) >= params.point_concentration
+    if window is not None:
+        straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
-             & torch.isfinite(x_mid))
+             & straight & torch.isfinite(x_mid))
     again = ~found
     if window is not None:
         again &= ~bounded  # a windowed look has its own, lower threshold
@@ -546,7 +559,8 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
             t0: torch.Tensor, halfwidth: float, blocks: int) -> tuple[torch.Tensor, ...]:
     """Weighted least squares of ``u = x0 + t dv`` over the points near the line; the fraction of
-    blocks holding a point within 1 px of it, and the largest share of those in one quarter of the height."""
+    blocks holding a point within 1 px of it, the largest share of those in one quarter of the height,
+    and the share of those points' weight within 0.5 px of the line."""
     x, t = x0, t0
     for shrink in (1.0, 0.75):
         near = (u - (x + t * dv)).abs() <= halfwidth * shrink
@@ -554,18 +568,21 @@ def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tenso
         total = wn.sum()
         if total <= 0:
             zero = torch.zeros((), device=u.device)
-            return x, t, zero, zero
+            return x, t, zero, zero, zero
         mean_dv = (wn * dv).sum() / total
         mean_u = (wn * u).sum() / total
         var_dv = (wn * (dv - mean_dv) ** 2).sum() / total
         cov = (wn * (dv - mean_dv) * (u - mean_u)).sum() / total
         t = torch.where(var_dv > 1e-6, cov / var_dv.clamp_min(1e-6), t)
         x = mean_u - t * mean_dv
-    near = (u - (x + t * dv)).abs() <= 1.0
+    residual = (u - (x + t * dv)).abs()
+    near = residual <= 1.0
     rows_hit = torch.zeros(blocks, device=u.device)
     rows_hit[row[near]] = 1.0
     quarters = torch.stack([part.sum() for part in rows_hit.tensor_split(4)])
-    return x, t, rows_hit.mean(), quarters.max() / quarters.sum().clamp_min(1.0)
+    wn = w * near
+    concentration = (wn * (residual <= 0.5)).sum() / wn.sum().clamp_min(1e-12)
+    return x, t, rows_hit.mean(), quarters.max() / quarters.sum().clamp_min(1.0), concentration
 
 
 class PlumbLineDetector(nn.Module):
