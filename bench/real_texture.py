@@ -258,8 +258,11 @@ def summarise(rows: list[dict], methods: list[str]) -> dict:
         groups["dark" if r["dark"] else "bright"].append(r)
         for kind in r["distractors"] or ["none"]:
             groups[f"distractor {kind}"].append(r)
+    order = (["all"] + [f"contrast {c}" for c in ("< 8", "8-16", "16-32", ">= 32")] + ["bright", "dark"]
+             + [f"distractor {k}" for k in ("none", *DISTRACTORS)] + [f"background {b}" for b in BACKGROUNDS])
     out = {}
-    for name, members in groups.items():
+    for name in sorted(groups, key=order.index):
+        members = groups[name]
         out[name] = {"frames": len(members)}
         for m in methods:
             errors = [r[m]["error"] for r in members if r[m]["right"]]
