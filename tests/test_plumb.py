@@ -286,3 +286,33 @@ def test_a_crack_that_wanders_about_a_line_is_not_a_wire(seed):
     wired, _ = _gravel_with_a_crack(seed, wire=True)
     found = detect_plumb(wired[None], camera)[0]
     assert found.found and abs(found.x - 1300.0) < 0.25, found
+
+
+@pytest.mark.parametrize("background", ["brick", "grass", "camera", "moon", "coffee"])
+def test_a_twin_bright_wire_on_photographed_walls(background):
+    # Walls the detector was not developed on (scikit-image photographs, their grain kept at its own
+    # scale by stretching a quarter of the picture), the twin's physical wire at the contrast of its
+    # bright sessions (60 grey levels where it covers a pixel), noise and a JPEG: found within 0.25 px,
+    # and nothing on the same wall without it.
+    import cv2
+    import skimage.data
+
+    from wirenet.synth import add_wire
+
+    camera = view_camera("LtoL", scale=0.5)
+    width, height = camera.size
+    photo = getattr(skimage.data, background)()
+    if photo.ndim == 3:
+        photo = cv2.cvtColor(photo, cv2.COLOR_RGB2GRAY)
+    h, w = photo.shape
+    wall = cv2.resize(photo[: h // 2, : w // 2].astype(np.float32), (width, height), interpolation=cv2.INTER_CUBIC)
+    wall = 0.6 * wall + 40
+    rng = np.random.default_rng(7)
+    noise = rng.normal(0, 2.0, wall.shape)
+    frames = []
+    for image in (add_wire(wall, camera, 1234.5, contrast=60.0, tilt=0.002, width_px=0.23, psf_sigma=0.3), wall):
+        pixels = np.clip(np.rint(image + noise), 0, 255).astype(np.uint8)
+        frames.append(cv2.imdecode(cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, 90])[1], cv2.IMREAD_GRAYSCALE))
+    found, silent = detect_plumb(np.stack(frames), camera)
+    assert found.found and abs(found.x - 1234.5) < 0.25, (background, found)
+    assert not silent.found, (background, silent)
