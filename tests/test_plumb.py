@@ -1,13 +1,18 @@
 """The plumb-line detector on twin frames: found where the wire is, silent where it is not."""
 
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from wirenet import paper
 from wirenet.plumb import PlumbLineDetector, PlumbParams, detect_plumb, plumb_line, plumb_line_from_blocks, row_blocks
 from wirenet.synth import render_frame, view_camera
+from budget import examples
 
 SCALE = 0.5
 
@@ -316,3 +321,28 @@ def test_a_twin_bright_wire_on_photographed_walls(background):
     found, silent = detect_plumb(np.stack(frames), camera)
     assert found.found and abs(found.x - 1234.5) < 0.25, (background, found)
     assert not silent.found, (background, silent)
+
+
+@settings(max_examples=examples(6), deadline=None)
+@given(view=st.sampled_from(paper.VIEWS), x_frac=st.floats(0.1, 0.9), tilt=st.floats(-0.008, 0.008),
+       contrast=st.floats(40.0, 120.0), sign=st.sampled_from([-1.0, 1.0]), noise=st.floats(0.5, 4.0),
+       seed=st.integers(0, 2 ** 16))
+def test_the_straightness_rule_keeps_every_straight_wire(view, x_frac, tilt, contrast, sign, noise, seed):
+    # A straight wire of the twin's bright-session contrast, any polarity, position and tilt, in
+    # noise on a smooth wall: found by the votes within 0.25 px, and the rule on the points'
+    # concentration changes nothing (the same answer with it turned off).
+    from wirenet.synth import add_wire
+
+    camera = view_camera(view, scale=0.5)
+    width, height = camera.size
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[:height, :width]
+    wall = (90 + 30 * np.sin(x / 310.0 + seed) * np.cos(y / 270.0)).astype(np.float32)
+    drawn = add_wire(wall, camera, x_frac * width, contrast=sign * contrast, tilt=tilt, width_px=0.23,
+                     psf_sigma=0.3)
+    image = np.clip(np.rint(drawn + rng.normal(0, noise, wall.shape)), 0, 255).astype(np.uint8)[None]
+    votes_only = PlumbParams(line_z_min=None)
+    strict = detect_plumb(image, camera, votes_only)[0]
+    lenient = detect_plumb(image, camera, dataclasses.replace(votes_only, point_concentration=0.0))[0]
+    assert strict.found and abs(strict.x - x_frac * width) < 0.25, (strict, x_frac * width)
+    assert strict == lenient
