@@ -193,10 +193,10 @@ def test_ridge_loss_leaves_out_wire_images_of_unknown_tilt():
     x = torch.tensor([3.0, 5.0], dtype=torch.float64)
     both = wire_ridge_loss(logits, x, torch.tensor([math.nan, 0.0], dtype=torch.float64))
     second = wire_ridge_loss(logits[1:], x[1:], torch.tensor([0.0], dtype=torch.float64))
-    assert float(both) == pytest.approx(float(second))
+    assert float(both.detach()) == pytest.approx(float(second.detach()))
     none = wire_ridge_loss(logits, x, torch.full((2,), math.nan, dtype=torch.float64))
     none.backward()
-    assert float(none) == 0.0 and logits.grad is not None and float(logits.grad.abs().sum()) == 0.0
+    assert float(none.detach()) == 0.0 and logits.grad is not None and float(logits.grad.abs().sum()) == 0.0
     with pytest.raises(ValueError, match="x and tilt must be"):
         wire_ridge_loss(logits, x[:1], x[:1])
 
