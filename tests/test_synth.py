@@ -146,8 +146,13 @@ def test_add_wire_contrast_per_row_and_bad_arguments():
     added = add_wire(flat, camera, width / 2, contrast=profile, width_px=0.5).sum(axis=1)
     assert added[5] < added[height // 2] < added[-5]
     assert added[height // 2] == pytest.approx(profile[height // 2] * 0.5, rel=0.05)
-    with pytest.raises(ValueError, match="camera 'C2' is 400 x 300 but the image is 300 x 400"):
+    with pytest.raises(ValueError, match="image is 300 x 400 .* but camera C2 is 400 x 300"):
         add_wire(flat.T, camera, 10.0, contrast=5.0)
+    # the full-size camera is scaled to the image; a blur of 1e-300 px is no blur
+    full = add_wire(flat, view_camera("RtoR"), width / 2, contrast=profile, width_px=0.5)
+    assert np.array_equal(full, add_wire(flat, camera, width / 2, contrast=profile, width_px=0.5))
+    sharp = add_wire(flat, camera, 100.3, contrast=5.0, psf_sigma=1e-300)
+    assert np.isfinite(sharp).all() and np.array_equal(sharp, add_wire(flat, camera, 100.3, contrast=5.0, psf_sigma=0))
     with pytest.raises(ValueError, match=r"contrast must be a finite number or an array of shape \(300,\)"):
         add_wire(flat, camera, 10.0, contrast=np.ones(5))
     with pytest.raises(ValueError, match="width_px must be > 0"):

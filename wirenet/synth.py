@@ -397,7 +397,7 @@ def _band_fraction(d0: np.ndarray, gx: np.ndarray, gy: np.ndarray, width: float,
     s = psf_sigma * np.hypot(gx, gy)
 
     def psi(x: np.ndarray) -> np.ndarray:
-        if psf_sigma <= 0:
+        if psf_sigma <= 1e-9:  # no blur (below 1e-9 px, x / s would overflow)
             return np.square(np.maximum(x, 0.0)) / 2
         z = x / s
         return s * s * ((z * z + 1) * special.ndtr(z) + z * np.exp(-z * z / 2) / math.sqrt(2 * math.pi)) / 2
@@ -458,8 +458,9 @@ def add_wire(image: np.ndarray, camera: CameraModel, x: float, *, contrast: floa
     one's own walls (``bench/real_texture.py`` does so on photographs).
 
     Args:
-        image: ``(H, W)`` grey image, any real dtype; the camera's size must be ``(W, H)``.
-        camera: the camera whose raw frame ``image`` is.
+        image: ``(H, W)`` grey image, any real dtype.
+        camera: the camera whose raw frame ``image`` is; one of another size with the same aspect
+            ratio is scaled to it (:meth:`CameraModel.for_image`), any other is refused.
         x: the wire's x at the middle row ``(H - 1) / 2`` of ``cv2.undistort(image, K, D)``'s frame.
         contrast: grey levels the wire adds where it covers a whole pixel (negative: a dark
             wire); a number, or an ``(H,)`` array giving it per raw row (a wire whose lighting
@@ -481,9 +482,9 @@ def add_wire(image: np.ndarray, camera: CameraModel, x: float, *, contrast: floa
     if image.ndim != 2 or not np.issubdtype(image.dtype, np.number) or np.issubdtype(image.dtype, np.complexfloating):
         raise ValueError(f"image must be an (H, W) real grey image, got shape {image.shape} dtype {image.dtype}")
     height, width = image.shape
-    if tuple(camera.size) != (width, height):
-        raise ValueError(f"camera {camera.name!r} is {camera.size[0]} x {camera.size[1]} but the image is "
-                         f"{width} x {height}: scale the camera first (CameraModel.scaled)")
+    camera = camera.for_image(width, height)  # scaled to the image, or refused (CameraError)
+    if camera.width is None:
+        camera = dataclasses.replace(camera, width=width, height=height)
     for name, value in (("x", x), ("tilt", tilt), ("width_px", width_px), ("psf_sigma", psf_sigma)):
         if not isinstance(value, (int, float, np.floating, np.integer)) or isinstance(value, bool) \
                 or not math.isfinite(value):
