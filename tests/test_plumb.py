@@ -10,7 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet.plumb import PlumbLineDetector, PlumbParams, detect_plumb, plumb_line, plumb_line_from_blocks, row_blocks
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks,
+                           row_blocks)
 from wirenet.synth import render_frame, view_camera
 from budget import examples
 
@@ -175,15 +176,39 @@ def test_the_line_sum_look_wants_the_whole_height():
     """A line over the top 30 % of the frame sums well above line_z_min (z 19-22), but one quarter of
     the height holds most of it: not a wire. Noise alone gives nothing either."""
     for seed in range(3):
-        out = plumb_line_from_blocks(row_blocks(_partial_line(12.0, seed, rows=180)), height=600)
-        assert float(out["line_z"][0]) >= PlumbParams().line_z_min and not bool(out["found"][0])
+        look = line_sum_look(row_blocks(_partial_line(12.0, seed, rows=180)), height=600)
+        assert float(look["strongest_z"][0]) >= PlumbParams().line_z_min and not bool(look["found"][0])
         # across the border of two quarters (each holds under 65 %): its strongest bands hold most of it
-        out = plumb_line_from_blocks(row_blocks(_partial_line(14.0, seed, rows=140, first=90)), height=600)
-        assert float(out["line_z"][0]) >= PlumbParams().line_z_min and not bool(out["found"][0])
+        look = line_sum_look(row_blocks(_partial_line(14.0, seed, rows=140, first=90)), height=600)
+        assert float(look["strongest_z"][0]) >= PlumbParams().line_z_min and not bool(look["found"][0])
+        assert not bool(plumb_line_from_blocks(row_blocks(_partial_line(14.0, seed, rows=140, first=90)),
+                                               height=600)["found"][0])
     for seed in range(10):
         out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)
         assert not bool(out["found"][0]) and float(out["line_z"][0]) < PlumbParams().line_z_min
 
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_stronger_short_streak_does_not_hide_a_faint_wire(seed):
+    """A bright streak over the top quarter at x = 200 sums far higher than a faint full-height wire
+    at x = 400 (z 120-130 against about 30), and fails the along-the-height rules: the second look
+    takes the strongest line that passes them, the wire. Taking the strongest line and then
+    checking it, as before, reports nothing."""
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    image[:, 400] -= 2.0
+    image[:150, 200] += 30.0
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    look = line_sum_look(blocks, height=600)
+    assert float(look["strongest_z"][0]) > 3 * float(look["z"][0]) >= 3 * PlumbParams().line_z_min
+    assert bool(look["found"][0]) and abs(float(look["x"][0]) - 400) < 0.3
+    out = plumb_line_from_blocks(blocks, height=600)
+    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400) < 0.3
+    # without the streak the same wire gives the same answer
+    image[:150, 200] -= 30.0
+    plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
+    assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - float(look["x"][0])) < 1e-3
 
 
 def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:

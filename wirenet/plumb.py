@@ -102,8 +102,9 @@ class PlumbParams:
             hold ridge points in only a few blocks.
         line_z_min: the second look, for a frame where the votes found no wire: the signed
             thin-ridge response summed along every candidate line over the whole height
-            (:func:`line_sum_look`), in robust standard deviations of that profile; a line at
-            least this high is the wire. ``None``: no second look.
+            (:func:`line_sum_look`), in robust standard deviations of that profile; the strongest
+            line that answers along the height (``line_quarter_share``, ``line_top_share``) is the
+            wire if it is at least this high. ``None``: no second look.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
@@ -468,18 +469,31 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     return _LineSums(sums, tilts, phases, band_tilt, offsets, phase)
 
 
-def _band_parts(lines: _LineSums, tilt_index: list, x0: list) -> torch.Tensor:
-    """``(B, nbands)``: each band's part of image ``b``'s line ``(tilt_index[b], x0[b])``."""
-    nbands = lines.phases.shape[3]
-    return torch.stack([torch.stack([
-        lines.phases[b, lines.band_tilt[i], lines.phase[i][j], j, lines.offsets[i][j] + x]
-        for j in range(nbands)]) for b, (i, x) in enumerate(zip(tilt_index, x0))])
+def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
+    """``(B, nbands, W)``: each band's part of the line through every ``x0`` at tilt ``tilt_index[b, x0]``."""
+    batch, _, _, nbands, padded = lines.phases.shape
+    width = tilt_index.shape[1]
+    device = tilt_index.device
+    band_tilt = torch.as_tensor(lines.band_tilt, device=device)  # (T,)
+    phase = torch.as_tensor(lines.phase, device=device)  # (T, nbands)
+    offset = torch.as_tensor(lines.offsets, device=device)  # (T, nbands)
+    band = torch.arange(nbands, device=device)[None, :, None]
+    x0 = torch.arange(width, device=device)[None, None, :]
+    t = tilt_index[:, None, :]  # (B, 1, W)
+    flat = (((band_tilt[t] * 2 + phase[t, band]) * nbands + band) * padded + offset[t, band] + x0)
+    return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, nbands, width)
 
 
 def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
                   params: PlumbParams = PlumbParams()) -> dict[str, torch.Tensor]:
     """The detector's second look on its own: :func:`row_blocks` output ``(B, 1, Hb, W)`` of images
     ``height`` rows high -> ``(B,)`` tensors ``x``, ``tilt``, ``z`` (of the line sum) and ``found``.
+
+    The line is the strongest one that answers along the height (see :class:`PlumbParams`,
+    ``line_quarter_share`` and ``line_top_share``), so that a crack, a rope gap or a glare streak
+    with a larger sum does not hide a wire elsewhere; where no line does, the strongest line
+    (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
+    along the height.
 
     :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
     :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
@@ -531,7 +545,28 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     z_all = (strength.detach() - median[:, None]) / spread[:, None]
     z_all[:, :edge] = -math.inf
     z_all[:, width - edge:] = -math.inf
-    z, x0 = z_all.max(dim=1)
+    # Along the height, for every x0's line: the bands' parts of its sum, in its sign. The quarter of
+    # the bands with the largest parts must not hold most of it, wherever they are (a crack spans a
+    # few); no quarter of the height may hold most of it, and at most one quarter be against it.
+    line_all = sums.detach().gather(1, best_tilt[:, None])[:, 0]  # (B, W), signed
+    part = _band_parts(lines, best_tilt).detach() * torch.sign(line_all)[:, None, :]  # (B, nbands, W)
+    nbands = part.shape[1]
+    positive = part.clamp_min(0).sum(dim=1).clamp_min(1e-9)
+    top_share = part.topk(max(1, nbands // 4), dim=1).values.sum(dim=1) / positive
+    quarter = torch.arange(nbands, device=device) * 4 // nbands
+    quarters = torch.zeros(batch, 4, width, device=device, dtype=part.dtype).index_add_(1, quarter, part)
+    quarter_share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
+    along_all = ((top_share <= params.line_top_share) & (quarter_share <= params.line_quarter_share)
+                 & ((quarters <= 0).sum(dim=1) <= 1))
+    # The strongest line that answers along the height: a rope gap or a crack that outscores the
+    # wire must not hide it. Where no line does, the strongest line (reported as not found). Only
+    # lines stronger than their neighbours within the response's guard compete: beside a strong
+    # streak, a line at another tilt that crosses it takes part of its sum without being a line.
+    peak = z_all >= torch.nn.functional.max_pool1d(z_all[:, None], 2 * params.guard + 1, 1, params.guard)[:, 0]
+    z_along = torch.where(along_all & peak, z_all, torch.full_like(z_all, -math.inf))
+    along = torch.isfinite(z_along).any(dim=1)
+    strongest_z = z_all.max(dim=1).values
+    z, x0 = torch.where(along[:, None], z_along, z_all).max(dim=1)
     tilt_index = best_tilt.gather(1, x0[:, None])[:, 0]
     line = sums[torch.arange(batch, device=device), tilt_index]  # (B, W), signed
     near = torch.stack([line.gather(1, (x0 + k).clamp(0, width - 1)[:, None])[:, 0] for k in (-1, 0, 1)], dim=1)
@@ -539,21 +574,8 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     delta = torch.where(curvature.abs() > 1e-9, 0.5 * (near[:, 0] - near[:, 2]) / curvature,
                         torch.zeros_like(curvature))
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
-    # along the height: the bands' parts of the line's sum, in its sign; the quarter of the bands
-    # with the largest parts must not hold most of it, wherever they are (a crack spans a few),
-    part = _band_parts(lines, tilt_index.tolist(), x0.tolist()).detach()  # (B, nbands)
-    part = part * torch.sign(near[:, 1].detach())[:, None]
-    nbands = part.shape[1]
-    positive = part.clamp_min(0).sum(dim=1).clamp_min(1e-9)
-    top_share = part.topk(max(1, nbands // 4), dim=1).values.sum(dim=1) / positive
-    # and no quarter of the height holds most of it, at most one quarter against it
-    quarter = torch.arange(nbands, device=device) * 4 // nbands
-    quarters = torch.zeros(batch, 4, device=device, dtype=part.dtype).index_add_(1, quarter, part)
-    quarter_share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
-    along = ((top_share <= params.line_top_share) & (quarter_share <= params.line_quarter_share)
-             & ((quarters <= 0).sum(dim=1) <= 1))
     found = (z >= params.line_z_min) & along & torch.isfinite(x)
-    return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found}
+    return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z}
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
