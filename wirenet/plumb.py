@@ -23,7 +23,8 @@ What the paper's methods could not use, and this detector does:
   so a line of 4 grey levels x pixels in noise of 3 grey levels (``tests/test_plumb.py``), which
   gives no ridge point at all, adds up to 21-25 standard deviations over 200 blocks. A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
-  for it.
+  for it; the strongest line that does answer along the height is taken, so a stronger streak does
+  not hide a wire elsewhere in the frame.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
   profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
   for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
