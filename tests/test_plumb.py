@@ -371,3 +371,51 @@ def test_the_straightness_rule_keeps_every_straight_wire(view, x_frac, tilt, con
     lenient = detect_plumb(image, camera, dataclasses.replace(votes_only, point_concentration=0.0))[0]
     assert strict.found and abs(strict.x - x_frac * width) < 0.25, (strict, x_frac * width)
     assert strict == lenient
+
+
+def _reference_shift_rows(a: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Row r of ``a`` read at x + shift[r] by a gather, linear interpolation, 0 where a neighbour is outside."""
+    width = a.shape[-1]
+    low = torch.floor(shift)
+    frac = (shift - low)[:, None].to(a.dtype)
+    index = torch.arange(width)[None, :] + low.long()[:, None]
+    inside = (index >= 0) & (index <= width - 2)
+    index = index.clamp(0, width - 2).expand(a.shape[:-2] + index.shape)
+    return (torch.gather(a, -1, index) * (1 - frac) + torch.gather(a, -1, index + 1) * frac) * inside
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(batch=st.integers(1, 3), rows=st.integers(1, 12), width=st.integers(2, 40),
+       shifts=st.lists(st.floats(-6.0, 6.0, allow_nan=False), min_size=12, max_size=12),
+       pre_padded=st.booleans(), seed=st.integers(0, 2 ** 16))
+def test_shift_rows_equals_a_gather_bit_for_bit(batch, rows, width, shifts, pre_padded, seed):
+    # the second look's band sums read rows through grouped slices instead of a gather: the same
+    # values to the bit, with or without a padded copy made once for several calls
+    from wirenet.plumb import _shift_rows
+
+    a = torch.randn(batch, rows, width, generator=torch.Generator().manual_seed(seed))
+    shift = torch.tensor(shifts[:rows], dtype=torch.float32)
+    kwargs = {}
+    if pre_padded:
+        kwargs = dict(padded=torch.nn.functional.pad(a, (8, 8)), before=8)
+    ours = _shift_rows(a, shift, **kwargs)
+    assert torch.equal(ours, _reference_shift_rows(a, shift))
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(batch=st.integers(1, 3), count=st.integers(1, 60), levels=st.integers(1, 1000),
+       dtype=st.sampled_from([torch.float32, torch.float64]), seed=st.integers(0, 2 ** 16))
+def test_row_median_is_torch_median(batch, count, levels, dtype, seed):
+    # the detector's noise scales take NumPy's selection on the CPU: the same lower median as
+    # torch.median, ties included; with gradients or NaNs it is torch.median itself
+    from wirenet.plumb import _row_median
+
+    g = torch.Generator().manual_seed(seed)
+    x = torch.randint(0, levels, (batch, count), generator=g).to(dtype) / 7
+    assert torch.equal(_row_median(x), x.median(dim=1).values)
+    x.requires_grad_(True)
+    _row_median(x).sum().backward()
+    assert x.grad is not None and float(x.grad.sum()) == batch
+    y = x.detach().clone()
+    y[0, 0] = float("nan")
+    assert torch.equal(_row_median(y).isnan(), y.median(dim=1).values.isnan())

@@ -198,6 +198,18 @@ def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
                                   params=params)
 
 
+def _row_median(x: torch.Tensor) -> torch.Tensor:
+    """``x.median(dim=1).values`` of a ``(B, N)`` tensor (the lower median).
+
+    On the CPU, without gradients and NaNs, it is NumPy's selection instead: the same element,
+    about five times faster than ``torch.median`` on the detector's 750 k values per image.
+    """
+    if x.device.type != "cpu" or x.requires_grad or x.shape[1] == 0 or bool(torch.isnan(x).any()):
+        return x.median(dim=1).values
+    k = (x.shape[1] - 1) // 2
+    return torch.from_numpy(np.partition(x.numpy(), k, axis=1)[:, k].copy())
+
+
 def _block_size(width: int, params: PlumbParams) -> int:
     return max(1, round(params.block_rows * width / 4000))
 
@@ -281,7 +293,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     laplace = torch.zeros_like(y[:, 0])
     laplace[..., 1:-1] = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
     # the frame's noise in L: a robust scale over all of it (the wire is a negligible share)
-    noise = 1.4826 * laplace[..., 1:-1].abs().flatten(1).median(dim=1).values.clamp_min(1e-3)  # (B,)
+    noise = 1.4826 * _row_median(laplace[..., 1:-1].abs().flatten(1)).clamp_min(1e-3)  # (B,)
 
     # one point per ridge across x: the local maximum of the response, above the noise
     left = torch.nn.functional.pad(response, (1, 0))[..., :-1]
@@ -406,15 +418,36 @@ def _rectifying_grid(camera: CameraModel | None, height: int, width: int,
     return grid[None].astype(np.float32), rows.astype(np.float32)
 
 
-def _shift_rows(a: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
-    """``a`` ``(..., R, W)`` with row ``r`` read at ``x + shift[r]`` (linear interpolation, 0 outside)."""
+def _shift_rows(a: torch.Tensor, shift: torch.Tensor, *, padded: torch.Tensor | None = None,
+                before: int = 0) -> torch.Tensor:
+    """``a`` ``(..., R, W)`` with row ``r`` read at ``x + shift[r]`` (linear interpolation; 0 where
+    either neighbour lies outside the row). ``padded``: ``a`` already padded with ``before``
+    columns on the left and enough on the right, for repeated calls.
+
+    The shifts are a few pixels at most, so the rows are grouped by their whole-pixel shift and
+    each group is read as two shifted slices: contiguous reads, about twice as fast as a gather.
+    """
     width = a.shape[-1]
     low = torch.floor(shift)
-    frac = (shift - low)[:, None].to(a.dtype)
-    index = torch.arange(width, device=a.device)[None, :] + low.long()[:, None]
-    inside = (index >= 0) & (index <= width - 2)
-    index = index.clamp(0, width - 2).expand(a.shape[:-2] + index.shape)
-    return (torch.gather(a, -1, index) * (1 - frac) + torch.gather(a, -1, index + 1) * frac) * inside
+    frac = (shift - low).to(a.dtype)
+    low = low.long()
+    first_shift, last_shift = int(low.min()), int(low.max())
+    if padded is None or before < -first_shift or padded.shape[-1] - before - width < last_shift + 1:
+        before = max(0, -first_shift)
+        padded = torch.nn.functional.pad(a, (before, max(0, last_shift + 1)))
+    out = torch.empty_like(a)
+    for whole in range(first_shift, last_shift + 1):
+        rows = torch.nonzero(low == whole, as_tuple=True)[0]
+        if rows.numel() == 0:
+            continue
+        f = frac[rows][:, None]
+        group = padded.index_select(-2, rows)
+        start = before + whole
+        part = group[..., start:start + width] * (1 - f) + group[..., start + 1:start + 1 + width] * f
+        part[..., :max(0, -whole)] = 0  # x + whole < 0
+        part[..., max(0, min(width, width - 1 - whole)):] = 0  # x + whole + 1 > width - 1
+        out.index_copy_(-2, rows, part)
+    return out
 
 
 class _LineSums(NamedTuple):
@@ -447,9 +480,11 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     centre = torch.zeros(nbands, device=device, dtype=response.dtype).index_add_(0, band, rows_v) / count
     step = 0.5 / ((rows_v - centre[band]).abs().max().item() + 1e-6)
     k_max = math.ceil(max_tilt / step)
+    reach = math.ceil(k_max * step * (rows_v - centre[band]).abs().max().item()) + 2
+    padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
     band_sums = torch.stack([
         torch.zeros(batch, nbands, width, device=device, dtype=response.dtype).index_add_(
-            1, band, _shift_rows(response, tau * (rows_v - centre[band])))
+            1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
         for tau in (torch.arange(-k_max, k_max + 1, device=device) * step).tolist()], dim=1)  # (B, K, nbands, W)
     half_height = max((rows_v.max() - y_mid).item(), (y_mid - rows_v.min()).item(), 1.0)
     n_tilts = max(1, math.ceil(max_tilt * half_height))
@@ -526,11 +561,11 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     batch, _, blocks, width = y.shape
     device = y.device
     steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
-    step_noise = 1.4826 * steps.median(dim=1).values
+    step_noise = 1.4826 * _row_median(steps)
     response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True)
     isolation = _isolation(width, params)
     laplace = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
-    noise = 1.4826 * laplace.abs().flatten(1).median(dim=1).values.clamp_min(1e-3)
+    noise = 1.4826 * _row_median(laplace.abs().flatten(1)).clamp_min(1e-3)
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
     rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
                                                 grid.expand(batch, -1, -1, -1), mode="bilinear",
@@ -541,8 +576,8 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     strength, best_tilt = sums.abs().max(dim=1)  # (B, W)
     edge = max(params.guard, isolation) + 2
     inner = strength[:, edge:width - edge].detach()
-    median = inner.median(dim=1).values
-    spread = 1.4826 * (inner - median[:, None]).abs().median(dim=1).values.clamp_min(1e-6)
+    median = _row_median(inner)
+    spread = 1.4826 * _row_median((inner - median[:, None]).abs()).clamp_min(1e-6)
     z_all = (strength.detach() - median[:, None]) / spread[:, None]
     z_all[:, :edge] = -math.inf
     z_all[:, width - edge:] = -math.inf
