@@ -105,7 +105,12 @@ class PlumbParams:
             thin-ridge response summed along every candidate line over the whole height
             (:func:`line_sum_look`), in robust standard deviations of that profile; the strongest
             line that answers along the height (``line_quarter_share``, ``line_top_share``) is the
-            wire if it is at least this high. ``None``: no second look.
+            wire if it is at least this high. Measured: over 960 twin frames without a wire and
+            256 photographed walls without one, that line reached at most z 13.0; 14 (16 while
+            the strongest line of all was taken and then checked) found 12 more wires of 288 on
+            the walls and 2 more of 246 on the twin, and on fresh sets (320 twin frames without
+            a wire, 96 with, 192 walls) 8 more of 192 wires and no other detection.
+            ``None``: no second look.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
@@ -134,7 +139,7 @@ class PlumbParams:
     segment_saturation: float = 0.05
     window_z_min: float = 5.0
     window_support_min: float = 0.03
-    line_z_min: float | None = 16.0
+    line_z_min: float | None = 14.0
     line_tolerance: float = 3.0
     line_quarter_share: float = 0.8
     line_top_share: float = 0.7
