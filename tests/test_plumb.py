@@ -419,3 +419,5 @@ def test_row_median_is_torch_median(batch, count, levels, dtype, seed):
     y = x.detach().clone()
     y[0, 0] = float("nan")
     assert torch.equal(_row_median(y).isnan(), y.median(dim=1).values.isnan())
+    half = x.detach().to(torch.bfloat16)  # no NumPy dtype: torch.median
+    assert torch.equal(_row_median(half), half.median(dim=1).values)

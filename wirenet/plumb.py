@@ -107,7 +107,7 @@ class PlumbParams:
             line that answers along the height (``line_quarter_share``, ``line_top_share``) is the
             wire if it is at least this high. Measured: over 960 twin frames without a wire and
             256 photographed walls without one, that line reached at most z 13.0; 14 (16 while
-            the strongest line of all was taken and then checked) found 12 more wires of 288 on
+            the strongest line of all was taken and then checked) found 10 more wires of 256 on
             the walls and 2 more of 246 on the twin, and on fresh sets (320 twin frames without
             a wire, 96 with, 192 walls) 8 more of 192 wires and no other detection.
             ``None``: no second look.
@@ -206,10 +206,12 @@ def plumb_line(images: torch.Tensor, camera: CameraModel | None = None, *,
 def _row_median(x: torch.Tensor) -> torch.Tensor:
     """``x.median(dim=1).values`` of a ``(B, N)`` tensor (the lower median).
 
-    On the CPU, without gradients and NaNs, it is NumPy's selection instead: the same element,
-    about five times faster than ``torch.median`` on the detector's 750 k values per image.
+    On the CPU, for float32 and float64 without gradients and NaNs, it is NumPy's selection
+    instead: the same element, about five times faster than ``torch.median`` on the detector's
+    750 k values per image.
     """
-    if x.device.type != "cpu" or x.requires_grad or x.shape[1] == 0 or bool(torch.isnan(x).any()):
+    if (x.device.type != "cpu" or x.dtype not in (torch.float32, torch.float64) or x.requires_grad
+            or x.shape[1] == 0 or bool(torch.isnan(x).any())):
         return x.median(dim=1).values
     k = (x.shape[1] - 1) // 2
     return torch.from_numpy(np.partition(x.numpy(), k, axis=1)[:, k].copy())
