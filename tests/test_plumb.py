@@ -10,8 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet.plumb import (PlumbLineDetector, PlumbParams, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks,
-                           row_blocks)
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, _split_scores, detect_plumb, line_sum_look, plumb_line,
+                           plumb_line_from_blocks, row_blocks)
 from wirenet.synth import render_frame, view_camera
 from budget import examples
 
@@ -209,6 +209,55 @@ def test_a_stronger_short_streak_does_not_hide_a_faint_wire(seed):
     image[:150, 200] -= 30.0
     plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
     assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - float(look["x"][0])) < 1e-3
+
+
+def _reference_split_scores(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """|sum| and the best |sum above| + |sum below| over every split, one split at a time."""
+    total = np.abs(parts.sum(axis=-2))
+    changed = np.max([np.abs(parts[..., :k + 1, :].sum(axis=-2)) + np.abs(parts[..., k + 1:, :].sum(axis=-2))
+                      for k in range(parts.shape[-2])], axis=0)
+    return total, changed
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(bands=st.integers(1, 12), width=st.integers(1, 6), seed=st.integers(0, 2 ** 16))
+def test_split_scores_equal_every_split_tried(bands, width, seed):
+    parts = np.random.default_rng(seed).normal(size=(2, bands, width))
+    total, changed, split = _split_scores(torch.from_numpy(parts))
+    want_total, want_changed = _reference_split_scores(parts)
+    np.testing.assert_allclose(total.numpy(), want_total, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(changed.numpy(), want_changed, rtol=1e-12, atol=1e-12)
+    # the split it names gives that score
+    at_split = np.take_along_axis(np.cumsum(parts, axis=1), split.numpy()[:, None], axis=1)[:, 0]
+    np.testing.assert_allclose(np.abs(at_split) + np.abs(parts.sum(axis=1) - at_split), want_changed, atol=1e-12)
+    assert (changed.numpy() >= want_total - 1e-12).all()
+
+
+TURNING = PlumbParams(line_sign_changes=1)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
+    """A specular wire is brighter than the wall where it catches the light and darker lower down:
+    +3 grey levels x pixels over the top 55 % of the height, -3 below. Its signed sum nearly
+    cancels (with one sign all the way down, the default, under half the z it reaches with one
+    change of sign allowed); with it, the wire stands out as clearly as a wire of one sign."""
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    image[:330, 400] += 3.0
+    image[330:, 400] -= 3.0
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    one_sign = line_sum_look(blocks, height=600)
+    look = line_sum_look(blocks, height=600, params=TURNING)
+    assert bool(look["found"][0]) and bool(look["sign_changed"][0]) and abs(float(look["x"][0]) - 400) < 0.3
+    assert float(one_sign["z"][0]) < 0.5 * float(look["z"][0])
+    assert float(look["z"][0]) >= 1.5 * TURNING.line_changed_z_min
+    # the same wire of one sign: the change of sign costs it nothing
+    image[330:, 400] += 6.0
+    plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600, params=TURNING)
+    plain_one_sign = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
+    assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - 400) < 0.3
+    assert abs(float(plain["x"][0]) - float(plain_one_sign["x"][0])) < 1e-3
 
 
 def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
@@ -421,3 +470,32 @@ def test_row_median_is_torch_median(batch, count, levels, dtype, seed):
     assert torch.equal(_row_median(y).isnan(), y.median(dim=1).values.isnan())
     half = x.detach().to(torch.bfloat16)  # no NumPy dtype: torch.median
     assert torch.equal(_row_median(half), half.median(dim=1).values)
+
+
+@pytest.mark.parametrize("bad", [2, -1, True, 0.5])
+def test_line_sign_changes_must_be_zero_or_one(bad):
+    with pytest.raises(ValueError, match="line_sign_changes must be 0 or 1"):
+        PlumbParams(line_sign_changes=bad)
+
+
+@pytest.mark.parametrize("turns", [False, True])
+def test_gradient_of_the_line_sum_look_x_reaches_the_image(turns):
+    """The second look's x (sign changes allowed) is differentiable in the image: brightening the
+    column beside a bright line pulls x towards it (beside a dark one, away)."""
+    rng = np.random.default_rng(3)
+    image = torch.tensor(100 + 3 * rng.normal(size=(600, 800)), dtype=torch.float32)
+    image[:, 400] += 3.0
+    if turns:
+        image[330:, 400] -= 6.0
+    image = image[None, None].requires_grad_(True)
+    look = line_sum_look(row_blocks(image), height=600, params=TURNING)
+    assert bool(look["found"][0]) and abs(float(look["x"][0].detach()) - 400) < 0.3
+    look["x"].sum().backward()
+    grad = image.grad[0, 0]
+    assert torch.isfinite(grad).all() and grad.abs().sum() > 0
+    top, bottom = grad[:320], grad[340:]
+    assert float(top[:, 401].sum()) > 0 > float(top[:, 399].sum())
+    if turns:
+        assert float(bottom[:, 401].sum()) < 0 < float(bottom[:, 399].sum())
+    else:
+        assert float(bottom[:, 401].sum()) > 0 > float(bottom[:, 399].sum())

@@ -21,7 +21,9 @@ What the paper's methods could not use, and this detector does:
   response (now forgiving flank differences at the noise level) is rectified and summed along
   every candidate line over the whole height, a two-stage Radon transform: no threshold per point,
   so a line of 4 grey levels x pixels in noise of 3 grey levels (``tests/test_plumb.py``), which
-  gives no ridge point at all, adds up to 21-25 standard deviations over 200 blocks. A line must also answer along the height (its strongest
+  gives no ridge point at all, adds up to 21-25 standard deviations over 200 blocks (on request,
+  with its sign changed once down the height: a specular wire bright where it catches the light
+  and dark lower down). A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
   for it; the strongest line that does answer along the height is taken, so a stronger streak does
   not hide a wire elsewhere in the frame.
@@ -121,6 +123,19 @@ class PlumbParams:
             put 0.94-1.0 of their sum in one quarter; fading wires that 0.65 rejected, 0.69-0.74.
         line_top_share: nor may the quarter of the height's bands (of 8 block rows) with the
             largest parts, wherever they are: a crack across a quarter's border.
+        line_sign_changes: 1: the second look also tries every line with its sign changed once,
+            at one of the 7 borders between eighths of the height, and takes the likelier of the
+            two hypotheses (each in robust standard deviations of its own profile over the frame).
+            Steel is specular: a wire can be brighter than the wall where it catches the light
+            and darker lower down, and then its signed sum cancels. Off (0) by default: measured
+            on cached twin and wall frames, it found 5 more of 436 twin wires (RtoL session 3 and
+            two others; none lost) and the same wires on 480 photographed walls, but it also took
+            a rope scene without a wire for one (LtoR session 3, z 51.4) in 1,600 twin frames
+            without a wire, where one sign takes none of them.
+        line_changed_z_min: the bar for a line whose sign changes (with ``line_sign_changes=1``):
+            it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
+            14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
+            wires it found reached 19.7 or more.
     """
 
     block_rows: int = 16
@@ -143,6 +158,12 @@ class PlumbParams:
     line_tolerance: float = 3.0
     line_quarter_share: float = 0.8
     line_top_share: float = 0.7
+    line_sign_changes: int = 0
+    line_changed_z_min: float = 18.0
+
+    def __post_init__(self) -> None:
+        if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
+            raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
 
 
 @lru_cache(maxsize=16)
@@ -458,26 +479,28 @@ def _shift_rows(a: torch.Tensor, shift: torch.Tensor, *, padded: torch.Tensor | 
 
 
 class _LineSums(NamedTuple):
-    sums: torch.Tensor  # (B, T, W): the response summed along each line x0 + t (v - y_mid)
+    sums: torch.Tensor  # (B, T, G, W): the response summed along each line x0 + t (v - y_mid), per group of bands
     tilts: torch.Tensor  # (T,)
     phases: torch.Tensor  # (B, K, 2, nbands, W + 2 pad): band sums per band tilt, at 0 and 0.5 px
-    band_tilt: list  # per tilt, its band tilt k
-    offsets: list  # per tilt and band, the slice start in phases (pad included)
-    phase: list  # per tilt and band, 0 or 1
+    band_tilt: torch.Tensor  # (T,): per tilt, its band tilt k
+    offsets: torch.Tensor  # (T, nbands): per tilt and band, the slice start in phases (pad included)
+    phase: torch.Tensor  # (T, nbands): per tilt and band, 0 or 1
 
 
 def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, max_tilt: float,
-               band_rows: int = 8) -> _LineSums:
+               band_rows: int = 8, groups: int = 8) -> _LineSums:
     """Sums of ``response`` ``(B, R, W)`` along the lines ``x = x0 + t (v - y_mid)`` for every ``x0``
     and tilts up to ``max_tilt`` (spaced so that a line moves by at most a pixel at the top and
-    bottom rows); ``rows_v`` ``(R,)`` holds the rows' ``v`` (the response is rectified: straight
-    lines of the frame are straight in it).
+    bottom rows), in ``groups`` stretches of the height; ``rows_v`` ``(R,)`` holds the rows' ``v``
+    (the response is rectified: straight lines of the frame are straight in it). The band sums
+    it keeps give any line's part in each band (:func:`_band_parts`).
 
     Two stages, a coarse-to-fine Radon transform: each band of ``band_rows`` rows is summed for a
     few tilts (spaced so that a row moves by at most half a pixel within the band, with linear
-    interpolation along x), then a line adds up the bands, each shifted by the line's offset at its
-    centre rounded to half a pixel (the band sums hold both phases). That is ``O(B R W)`` work per
-    band tilt plus ``O(B T nbands W)`` additions, instead of ``O(B T R W)`` interpolations.
+    interpolation along x), then a line's part in a band is that band's sum, shifted by the line's
+    offset at the band's centre rounded to half a pixel (the band sums hold both phases). That is
+    ``O(B R W)`` work per band tilt plus ``O(B T nbands W)`` reads, instead of ``O(B T R W)``
+    interpolations.
     """
     batch, rows, width = response.shape
     device = response.device
@@ -500,31 +523,42 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     halves = torch.zeros_like(band_sums)
     halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
     phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (pad, pad))
-    band_tilt = torch.round(tilts / step + k_max).long().clamp(0, 2 * k_max).tolist()
+    band_tilt = torch.round(tilts / step + k_max).long().clamp(0, 2 * k_max)
     half_pixels = torch.round(2 * tilts[:, None] * (centre[None, :] - y_mid)).long()  # (T, nbands)
-    offsets = (torch.div(half_pixels, 2, rounding_mode="floor") + pad).tolist()
-    phase = (half_pixels % 2).tolist()
-    sums = torch.zeros(batch, tilts.numel(), width, device=device, dtype=response.dtype)
-    for i in range(tilts.numel()):
-        total = sums[:, i]
-        for j in range(nbands):
-            total += phases[:, band_tilt[i], phase[i][j], j, offsets[i][j]:offsets[i][j] + width]
+    offsets = torch.div(half_pixels, 2, rounding_mode="floor") + pad
+    phase = half_pixels % 2
+    n_groups = min(groups, nbands)
+    sums = torch.zeros(batch, tilts.numel(), n_groups, width, device=device, dtype=response.dtype)
+    for i, (k, offset_i, phase_i) in enumerate(zip(band_tilt.tolist(), offsets.tolist(), phase.tolist())):
+        for g in range(n_groups):
+            total = sums[:, i, g]  # a view, added to in place
+            for j in range(math.ceil(g * nbands / n_groups), math.ceil((g + 1) * nbands / n_groups)):
+                total += phases[:, k, phase_i[j], j, offset_i[j]:offset_i[j] + width]
     return _LineSums(sums, tilts, phases, band_tilt, offsets, phase)
 
 
 def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
-    """``(B, nbands, W)``: each band's part of the line through every ``x0`` at tilt ``tilt_index[b, x0]``."""
+    """``(B, C, nbands, W)``: each band's part of the line through every ``x0`` at tilt
+    ``tilt_index[b, c, x0]`` (``(B, C, W)``)."""
     batch, _, _, nbands, padded = lines.phases.shape
-    width = tilt_index.shape[1]
+    _, lines_per_x, width = tilt_index.shape
     device = tilt_index.device
-    band_tilt = torch.as_tensor(lines.band_tilt, device=device)  # (T,)
-    phase = torch.as_tensor(lines.phase, device=device)  # (T, nbands)
-    offset = torch.as_tensor(lines.offsets, device=device)  # (T, nbands)
-    band = torch.arange(nbands, device=device)[None, :, None]
-    x0 = torch.arange(width, device=device)[None, None, :]
-    t = tilt_index[:, None, :]  # (B, 1, W)
-    flat = (((band_tilt[t] * 2 + phase[t, band]) * nbands + band) * padded + offset[t, band] + x0)
-    return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, nbands, width)
+    band = torch.arange(nbands, device=device)[None, None, :, None]
+    x0 = torch.arange(width, device=device)[None, None, None, :]
+    t = tilt_index[:, :, None, :]  # (B, C, 1, W)
+    flat = (((lines.band_tilt[t] * 2 + lines.phase[t, band]) * nbands + band) * padded + lines.offsets[t, band] + x0)
+    return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, lines_per_x, nbands,
+                                                                                     width)
+
+
+def _split_scores(parts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """A line's scores from its parts down the height ``(..., G, W)``: ``|sum|``; the best
+    ``|sum above| + |sum below|`` over the parts' borders (the line's sign may change once); and
+    after which part it changes (``G - 1``: it does not). ``(..., W)`` each."""
+    prefix = parts.cumsum(dim=-2)
+    total = prefix[..., -1:, :]
+    changed, split = (prefix.abs() + (total - prefix).abs()).max(dim=-2)
+    return total[..., 0, :].abs(), changed, split
 
 
 def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
@@ -536,7 +570,8 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     ``line_quarter_share`` and ``line_top_share``), so that a crack, a rope gap or a glare streak
     with a larger sum does not hide a wire elsewhere; where no line does, the strongest line
     (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
-    along the height.
+    along the height; ``sign_changed`` says whether the line taken changes its sign once down the
+    height (see :class:`PlumbParams`, ``line_sign_changes``).
 
     :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
     :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
@@ -578,22 +613,47 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
                                                 grid.expand(batch, -1, -1, -1), mode="bilinear",
                                                 padding_mode="zeros", align_corners=True)[:, 0]
     y_mid = (height - 1) / 2
-    lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt)
-    sums, tilts = lines.sums, lines.tilts
-    strength, best_tilt = sums.abs().max(dim=1)  # (B, W)
+    # the sign may change at a border between eighths of the height: sums by eighth where it may
+    lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt,
+                       groups=8 if params.line_sign_changes else 1)
+    tilts = lines.tilts
+    n_tilts = tilts.numel()
+    changes = params.line_sign_changes + 1
+    scores = torch.empty(changes, batch, n_tilts, width, device=device, dtype=rectified.dtype)
+    chunk = max(1, 2 ** 20 // (batch * lines.sums.shape[2] * width))  # tilts at a time: 4 MB of group sums
+    for first in range(0, n_tilts, chunk):
+        groups = lines.sums[:, first:first + chunk]
+        if changes == 1:
+            scores[0, :, first:first + chunk] = groups.sum(dim=2).abs()
+        else:
+            scores[:, :, first:first + chunk] = torch.stack(_split_scores(groups)[:2])
+    # Each hypothesis (one sign all the way down; one change of sign) in standard deviations of
+    # its own profile over the frame; a line takes the likelier.
+    strength, tilt_of = scores.detach().max(dim=2)  # (changes, B, W)
     edge = max(params.guard, isolation) + 2
-    inner = strength[:, edge:width - edge].detach()
+    inner = strength[..., edge:width - edge].flatten(0, 1)
     median = _row_median(inner)
     spread = 1.4826 * _row_median((inner - median[:, None]).abs()).clamp_min(1e-6)
-    z_all = (strength.detach() - median[:, None]) / spread[:, None]
+    z_of = (strength - median.view(changes, batch, 1)) / spread.view(changes, batch, 1)
+    z_all, changed = z_of.max(dim=0)  # (B, W)
+    best_tilt = tilt_of.gather(0, changed[None])[0]
     z_all[:, :edge] = -math.inf
     z_all[:, width - edge:] = -math.inf
-    # Along the height, for every x0's line: the bands' parts of its sum, in its sign. The quarter of
-    # the bands with the largest parts must not hold most of it, wherever they are (a crack spans a
-    # few); no quarter of the height may hold most of it, and at most one quarter be against it.
-    line_all = sums.detach().gather(1, best_tilt[:, None])[:, 0]  # (B, W), signed
-    part = _band_parts(lines, best_tilt).detach() * torch.sign(line_all)[:, None, :]  # (B, nbands, W)
-    nbands = part.shape[1]
+    # Along the height, for every x0's line: the bands' parts of its sum, each in the sign of its
+    # side of the line's sign change. The quarter of the bands with the largest parts must not
+    # hold most of it, wherever they are (a crack spans a few); no quarter of the height may hold
+    # most of it, and at most one quarter be against it.
+    part = _band_parts(lines, best_tilt[:, None])[:, 0].detach()  # (B, nbands, W)
+    nbands, n_groups = part.shape[1], lines.sums.shape[2]
+    group = torch.arange(nbands, device=device) * n_groups // nbands
+    grouped = torch.zeros(batch, n_groups, width, device=device, dtype=part.dtype).index_add_(1, group, part)
+    split = torch.where(changed.bool(), _split_scores(grouped)[2], torch.full_like(changed, n_groups - 1))
+    prefix = grouped.cumsum(dim=1)
+    above = prefix.gather(1, split[:, None])  # (B, 1, W)
+    below = prefix[:, -1:] - above
+    band_index = group[None, :, None]
+    signs = torch.where(band_index <= split[:, None], torch.sign(above), torch.sign(below))  # (B, nbands, W)
+    part = part * signs
     positive = part.clamp_min(0).sum(dim=1).clamp_min(1e-9)
     top_share = part.topk(max(1, nbands // 4), dim=1).values.sum(dim=1) / positive
     quarter = torch.arange(nbands, device=device) * 4 // nbands
@@ -606,19 +666,29 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # lines stronger than their neighbours within the response's guard compete: beside a strong
     # streak, a line at another tilt that crosses it takes part of its sum without being a line.
     peak = z_all >= torch.nn.functional.max_pool1d(z_all[:, None], 2 * params.guard + 1, 1, params.guard)[:, 0]
-    z_along = torch.where(along_all & peak, z_all, torch.full_like(z_all, -math.inf))
-    along = torch.isfinite(z_along).any(dim=1)
+    # A line with its sign changed is one of several tried per x0, so noise reaches higher on it:
+    # it has its own bar, and the line taken is the one that clears its bar by most.
+    bar = torch.where(changed.bool(), params.line_changed_z_min, params.line_z_min).to(z_all.dtype)
+    margin = torch.where(along_all & peak, z_all - bar, torch.full_like(z_all, -math.inf))
+    along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
-    z, x0 = torch.where(along[:, None], z_along, z_all).max(dim=1)
+    best_margin, x0 = torch.where(along[:, None], margin, z_all).max(dim=1)
+    z = z_all.gather(1, x0[:, None])[:, 0]
     tilt_index = best_tilt.gather(1, x0[:, None])[:, 0]
-    line = sums[torch.arange(batch, device=device), tilt_index]  # (B, W), signed
+    # Sub-pixel: the lines beside it at its tilt, each band in the sign the line gave it (linear in
+    # the response, so the parabola is not pulled by each neighbour's own choice of sign change).
+    beside = _band_parts(lines, tilt_index[:, None, None].expand(batch, 1, width))[:, 0]  # (B, nbands, W)
+    line_signs = signs.gather(2, x0[:, None, None].expand(batch, signs.shape[1], 1))  # (B, nbands, 1)
+    line = (beside * line_signs).sum(dim=1)  # (B, W)
     near = torch.stack([line.gather(1, (x0 + k).clamp(0, width - 1)[:, None])[:, 0] for k in (-1, 0, 1)], dim=1)
     curvature = near[:, 0] - 2 * near[:, 1] + near[:, 2]
     delta = torch.where(curvature.abs() > 1e-9, 0.5 * (near[:, 0] - near[:, 2]) / curvature,
                         torch.zeros_like(curvature))
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
-    found = (z >= params.line_z_min) & along & torch.isfinite(x)
-    return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z}
+    sign_changed = changed.gather(1, x0[:, None])[:, 0].bool()
+    found = (best_margin >= 0) & along & torch.isfinite(x)
+    return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
+            "sign_changed": sign_changed}
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
