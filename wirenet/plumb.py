@@ -128,10 +128,10 @@ class PlumbParams:
             two hypotheses (each in robust standard deviations of its own profile over the frame).
             Steel is specular: a wire can be brighter than the wall where it catches the light
             and darker lower down, and then its signed sum cancels. Off (0) by default: measured
-            on cached twin and wall frames, it found 5 more of 436 twin wires (RtoL session 3 and
-            two others; none lost) and the same wires on 480 photographed walls, but it also took
-            a rope scene without a wire for one (LtoR session 3, z 51.4) in 1,600 twin frames
-            without a wire, where one sign takes none of them.
+            on cached twin and wall frames, it found 5 more of 436 twin wires (none lost) and the
+            same wires on 448 photographed walls, but it also took a rope scene without a wire
+            for one (LtoR session 3, z 51.4) in 1,920 twin frames without a wire, where one sign
+            takes none of them (README, "A wire whose sign changes").
         line_changed_z_min: the bar for a line whose sign changes (with ``line_sign_changes=1``):
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
