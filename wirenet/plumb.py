@@ -538,17 +538,15 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
 
 
 def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
-    """``(B, C, nbands, W)``: each band's part of the line through every ``x0`` at tilt
-    ``tilt_index[b, c, x0]`` (``(B, C, W)``)."""
+    """``(B, nbands, W)``: each band's part of the line through every ``x0`` at tilt ``tilt_index[b, x0]``."""
     batch, _, _, nbands, padded = lines.phases.shape
-    _, lines_per_x, width = tilt_index.shape
+    width = tilt_index.shape[1]
     device = tilt_index.device
-    band = torch.arange(nbands, device=device)[None, None, :, None]
-    x0 = torch.arange(width, device=device)[None, None, None, :]
-    t = tilt_index[:, :, None, :]  # (B, C, 1, W)
+    band = torch.arange(nbands, device=device)[None, :, None]
+    x0 = torch.arange(width, device=device)[None, None, :]
+    t = tilt_index[:, None, :]  # (B, 1, W)
     flat = (((lines.band_tilt[t] * 2 + lines.phase[t, band]) * nbands + band) * padded + lines.offsets[t, band] + x0)
-    return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, lines_per_x, nbands,
-                                                                                     width)
+    return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, nbands, width)
 
 
 def _split_scores(parts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -643,7 +641,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # side of the line's sign change. The quarter of the bands with the largest parts must not
     # hold most of it, wherever they are (a crack spans a few); no quarter of the height may hold
     # most of it, and at most one quarter be against it.
-    part = _band_parts(lines, best_tilt[:, None])[:, 0].detach()  # (B, nbands, W)
+    part = _band_parts(lines, best_tilt).detach()  # (B, nbands, W)
     nbands, n_groups = part.shape[1], lines.sums.shape[2]
     group = torch.arange(nbands, device=device) * n_groups // nbands
     grouped = torch.zeros(batch, n_groups, width, device=device, dtype=part.dtype).index_add_(1, group, part)
@@ -677,7 +675,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     tilt_index = best_tilt.gather(1, x0[:, None])[:, 0]
     # Sub-pixel: the lines beside it at its tilt, each band in the sign the line gave it (linear in
     # the response, so the parabola is not pulled by each neighbour's own choice of sign change).
-    beside = _band_parts(lines, tilt_index[:, None, None].expand(batch, 1, width))[:, 0]  # (B, nbands, W)
+    beside = _band_parts(lines, tilt_index[:, None].expand(batch, width))  # (B, nbands, W)
     line_signs = signs.gather(2, x0[:, None, None].expand(batch, signs.shape[1], 1))  # (B, nbands, 1)
     line = (beside * line_signs).sum(dim=1)  # (B, W)
     near = torch.stack([line.gather(1, (x0 + k).clamp(0, width - 1)[:, None])[:, 0] for k in (-1, 0, 1)], dim=1)
