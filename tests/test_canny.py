@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 import wirenet.ops.canny as canny_module
-from wirenet.ops.canny import Canny, canny, gradient_magnitude, hysteresis, non_max_suppression, sobel
+from wirenet.ops.canny import (Canny, canny, gradient_magnitude, hysteresis, mean_gradient, non_max_suppression,
+                               sobel)
 from budget import examples
 
 
@@ -509,6 +510,77 @@ def test_module_is_a_thin_wrapper_and_learns():
     frozen = Canny(10.0, 90.0, learnable=False)
     assert not list(frozen.parameters()) and set(dict(frozen.named_buffers())) == {"low", "high"}
     assert "low=10" in repr(module)
+
+
+# --------------------------------------------------------------------------- thresholds in units of the mean gradient
+
+
+def _reference_opencv_mean_gradient(img: np.ndarray, aperture_size: int = 3) -> float:
+    """The mean of ``|dx| + |dy|`` of ``cv2.Sobel`` (exact in float64, BORDER_REPLICATE as Canny's)."""
+    dx = cv2.Sobel(img, cv2.CV_64F, 1, 0, ksize=aperture_size, borderType=cv2.BORDER_REPLICATE)
+    dy = cv2.Sobel(img, cv2.CV_64F, 0, 1, ksize=aperture_size, borderType=cv2.BORDER_REPLICATE)
+    return float((np.abs(dx) + np.abs(dy)).mean())
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(h=st.integers(1, 40), w=st.integers(1, 40), kinds=st.lists(st.sampled_from(KINDS), min_size=1, max_size=3),
+       seed=st.integers(0, 2**32 - 1), aperture=st.sampled_from([3, 5, 7]),
+       dtype=st.sampled_from([torch.uint8, torch.float32]))
+def test_mean_gradient_equals_opencv(h, w, kinds, seed, aperture, dtype):
+    images = [_make_image(kind, h, w, seed + k) for k, kind in enumerate(kinds)]
+    got = mean_gradient(torch.from_numpy(np.stack(images))[:, None].to(dtype), aperture_size=aperture)
+    assert got.dtype == torch.float64 and got.shape == (len(images),)
+    assert got.tolist() == [_reference_opencv_mean_gradient(img, aperture) for img in images]  # bit for bit
+
+
+@pytest.mark.parametrize("aperture", [3, 7])
+def test_scaled_thresholds_equal_opencv_at_the_scaled_values(aperture):
+    images = [np.ascontiguousarray(_grey(name)[100:180, 100:220]) for name in ("camera", "coins", "moon")]
+    batch = torch.from_numpy(np.stack(images))[:, None]
+    scale = mean_gradient(batch, aperture_size=aperture)
+    low, high = 0.4, 2.5
+    out = Canny(low, high, aperture_size=aperture, learnable=False)(batch, scale=scale)
+    for b, img in enumerate(images):
+        s = _reference_opencv_mean_gradient(img, aperture)
+        ref = _reference_opencv_canny(img, low * s, high * s, aperture)
+        assert int((out[b, 0].numpy().astype(np.uint8) != ref).sum()) == 0
+
+
+@pytest.mark.parametrize("name", ["camera", "coins", "astronaut"])
+@pytest.mark.parametrize("factor", [0.25, 0.5])
+def test_scaled_thresholds_keep_the_edges_of_a_darker_frame(name, factor):
+    """Shown 2 or 4 times darker (rounded to 8 bits, then blurred 5 x 5), a photograph keeps
+    more of its Canny edges with thresholds counted in its mean gradient than with fixed ones
+    (20, 60). Measured intersection over union with the original's edges, fixed / scaled:
+    camera 0.40 / 0.77 and 0.20 / 0.66 (x 0.5, x 0.25), coins 0.71 / 0.87 and 0.36 / 0.79,
+    astronaut 0.66 / 0.81 and 0.44 / 0.71."""
+    base = _grey(name).astype(np.float64)
+    images = [cv2.GaussianBlur(np.clip(np.round(base * f), 0, 255).astype(np.uint8), (5, 5), 0) for f in (1.0, factor)]
+    batch = torch.from_numpy(np.stack(images))[:, None]
+    scale = mean_gradient(batch)
+    fixed = canny(batch, 20.0, 60.0) > 0
+    scaled = Canny(20.0 / scale[0].item(), 60.0 / scale[0].item(), learnable=False)(batch, scale=scale) > 0
+    assert torch.equal(scaled[0], fixed[0])  # the same thresholds on the original frame
+
+    def overlap(edges):
+        return (edges[0] & edges[1]).sum().item() / (edges[0] | edges[1]).sum().item()
+
+    assert overlap(scaled) > overlap(fixed) + 0.1
+
+
+def test_scaled_thresholds_learn_through_the_scale():
+    """With ``scale=s`` the gradient in a threshold ``k`` is ``s`` times that in the threshold
+    ``k s`` it stands for (chain rule), finite and negative for the edge count."""
+    x = _camera_crop(torch.float32)
+    s = mean_gradient(x)
+    module = Canny(0.5, 2.0)
+    module(x, scale=s).sum().backward()
+    low = torch.tensor(0.5 * s.item(), dtype=torch.float64, requires_grad=True)
+    high = torch.tensor(2.0 * s.item(), dtype=torch.float64, requires_grad=True)
+    canny(x, low, high).sum().backward()
+    for k, absolute in ((module.low, low), (module.high, high)):
+        assert bool(torch.isfinite(k.grad)) and k.grad.item() < 0
+        assert k.grad.item() == pytest.approx(s.item() * absolute.grad.item(), rel=1e-6)
 
 
 # --------------------------------------------------------------------------- errors

@@ -21,7 +21,7 @@ from torch import nn
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 from wirenet.ops._sparse import flat_nonzero
 
-__all__ = ["sobel", "gradient_magnitude", "non_max_suppression", "hysteresis", "canny", "Canny"]
+__all__ = ["sobel", "gradient_magnitude", "mean_gradient", "non_max_suppression", "hysteresis", "canny", "Canny"]
 
 #: tan(22.5 deg) in Q15, as OpenCV rounds it: round(0.41421356 * 2**15).
 TG22 = 13573
@@ -151,6 +151,40 @@ def gradient_magnitude(dx: torch.Tensor, dy: torch.Tensor, *, l2_gradient: bool 
             dx, dy = dx.double(), dy.double()
         return dx * dx + dy * dy
     return dx.abs() + dy.abs()
+
+
+def mean_gradient(image: torch.Tensor, *, aperture_size: int = 3) -> torch.Tensor:
+    """Per image, the mean over its pixels of Canny's L1 gradient magnitude ``|dx| + |dy|``.
+
+    The scale of the thresholds that :class:`Canny` takes with ``scale=``: a threshold of
+    ``k * mean_gradient(image)`` keeps the same edges when the whole image is shown brighter or
+    darker (up to rounding and clipping), where a fixed threshold does not. ``dx``, ``dy`` are
+    OpenCV's Sobel derivatives with BORDER_REPLICATE, unscaled (for ``aperture_size=7`` too:
+    the value is in the units of the thresholds, which OpenCV divides by 16 together with the
+    derivatives). Exact on 8-bit input: integer sums in int64, one float64 division, so it
+    equals ``(abs(dx) + abs(dy)).mean()`` of ``cv2.Sobel(img, cv2.CV_64F, ...)`` bit for bit.
+    No gradient: it is a normalising constant (detached).
+
+    Args:
+        image: ``(B, 1, H, W)`` 8-bit values, uint8 or floating.
+        aperture_size: Sobel size, 3, 5 or 7, as Canny's.
+
+    Returns:
+        ``(B,)`` float64.
+
+    Example:
+        >>> img = torch.zeros(1, 1, 4, 4, dtype=torch.uint8); img[..., 2:] = 10
+        >>> mean_gradient(img).tolist()  # |dx| = 40 on the two middle columns of four
+        [20.0]
+    """
+    check_image_batch(image)
+    aperture_size = _check_ksize(aperture_size, "aperture_size", (3, 5, 7))
+    check_8bit_values(image)
+    with torch.no_grad():
+        r = aperture_size // 2
+        dx, dy = _sobel_valid(_pad_replicate(image.detach().to(torch.int32), r, r), aperture_size)
+        total = (dx.abs().to(torch.int64) + dy.abs().to(torch.int64)).sum(dim=(1, 2, 3))
+    return total.to(torch.float64) / float(image.shape[-2] * image.shape[-1])
 
 
 # ----------------------------------------------------------------------------- NMS
@@ -960,8 +994,15 @@ class Canny(nn.Module):
         self.soft = bool(soft)
         self.soft_iterations = int(soft_iterations)
 
-    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
-        return canny(image, self.low, self.high, aperture_size=self.aperture_size,
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None,
+                scale: torch.Tensor | None = None) -> torch.Tensor:
+        """Edges of ``image``; with ``scale`` (``(B,)``, e.g. :func:`mean_gradient`) the
+        thresholds are ``low * scale`` and ``high * scale``, one pair per image."""
+        low, high = self.low, self.high
+        if scale is not None:
+            scale = scale.to(device=low.device, dtype=torch.float64)
+            low, high = low * scale, high * scale
+        return canny(image, low, high, aperture_size=self.aperture_size,
                      l2_gradient=self.l2_gradient, exact=self.exact, temperature=self.temperature,
                      relative_temperature=self.relative_temperature, soft=self.soft,
                      soft_iterations=self.soft_iterations, dtype=dtype)
