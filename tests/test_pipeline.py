@@ -127,6 +127,38 @@ def test_front_end_edges_equal_reference(preset, with_gradients):
         assert set(torch.unique(got).tolist()) <= {0.0, 255.0}
 
 
+@pytest.mark.parametrize("with_gradients", [False, True], ids=["uint8-handover", "float-handover"])
+@pytest.mark.parametrize("preset", paper.METHODS)
+def test_front_end_thresholds_in_mean_gradients_equal_opencv(preset, with_gradients):
+    """``canny_units="mean_gradient"``: the edges are ``cv2.Canny(pre, k_low s, k_high s)`` on the
+    reference's pre-processed image, ``s`` its mean ``|dx| + |dy|`` from ``cv2.Sobel``."""
+    view = "LtoR"
+    frames = _twin_frames(view, 0.1, 2, seed=3)
+    params = reference.paper_params(preset, view)
+    front = PaperFrontEnd(synth.view_camera(view), params, canny_units="mean_gradient")
+    with torch.no_grad():
+        front.canny.low.fill_(0.3)
+        front.canny.high.fill_(3.0)
+    images = torch.from_numpy(frames)[:, None]
+    if with_gradients:
+        edges = front(images.float().requires_grad_()).detach()
+    else:
+        with torch.no_grad():
+            edges = front(images)
+    for frame, got in zip(frames, edges):
+        _, debug = reference.detect(frame, synth.view_camera(view), params, return_debug=True)
+        pre = debug.preprocessed
+        dx = cv2.Sobel(pre, cv2.CV_64F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        dy = cv2.Sobel(pre, cv2.CV_64F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        s = float((np.abs(dx) + np.abs(dy)).mean())
+        expected = cv2.Canny(pre, 0.3 * s, 3.0 * s)
+        x0, y0, w, h = debug.roi
+        assert int(((got[0, y0:y0 + h, x0:x0 + w].numpy() > 0) != (expected > 0)).sum()) == 0
+        assert expected.any()
+    with pytest.raises(ValueError, match="canny_units"):
+        PaperFrontEnd(synth.view_camera(view), params, canny_units="percent")
+
+
 @pytest.mark.parametrize("name", ["camera", "astronaut"])
 def test_front_end_edges_equal_reference_on_photographs(name):
     image = getattr(skimage.data, name)()

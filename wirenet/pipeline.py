@@ -41,7 +41,7 @@ from wirenet import paper, reference
 from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.heads import Frame, SoftDetections, hough_average, peak_subpixel, soft_argmax
-from wirenet.ops.canny import Canny
+from wirenet.ops.canny import Canny, mean_gradient
 from wirenet.ops.fft_highpass import fft_highpass
 from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen, use_compiled
 from wirenet.ops.gaussian_blur import GaussianBlur
@@ -51,7 +51,8 @@ from wirenet.ops.segments import hough_segments, vertical_band
 from wirenet.ops.undistort import Undistort, undistort
 
 __all__ = ["Pipeline", "PaperFrontEnd", "WidthScaledHighPass", "PaperSegments", "PaperAverage", "VoteAccumulator",
-           "PaperVoteHead", "build_pipeline", "detect_batch", "PRESETS", "HEADS", "SEGMENTS", "DEFAULT_BAND_DEG"]
+           "PaperVoteHead", "build_pipeline", "detect_batch", "PRESETS", "HEADS", "SEGMENTS", "DEFAULT_BAND_DEG",
+           "CANNY_UNITS"]
 
 PRESETS: tuple[str, ...] = paper.METHODS
 HEADS: tuple[str, ...] = ("average", "subpixel", "soft")
@@ -59,6 +60,8 @@ HEADS: tuple[str, ...] = ("average", "subpixel", "soft")
 #: (:func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`), ``"tensor"`` the faster
 #: deterministic :func:`wirenet.ops.segments.hough_segments` on a band of angles.
 SEGMENTS: tuple[str, ...] = ("opencv", "tensor")
+#: What :class:`PaperFrontEnd`'s Canny thresholds are counted in (see its ``canny_units``).
+CANNY_UNITS: tuple[str, ...] = ("gradient", "mean_gradient")
 #: With ``segments="tensor"``, the lines stage votes on the grid angles within this many degrees
 #: of vertical. The paper keeps segments within ``vertical_tolerance_deg`` (5) of vertical; the
 #: wider band lets slanted texture compete for edge pixels as it does in OpenCV's full-range
@@ -135,6 +138,12 @@ class PaperFrontEnd(nn.Module):
             OpenCV's sigma for the kernel size (``0.3 ((k - 1) / 2 - 1) + 0.8``). The paper's
             sigma 0 selects OpenCV's fixed binomial table for sizes 5 and 7, which has no sigma
             to learn; with this option the forward pass is ``cv2.GaussianBlur`` with that sigma.
+        canny_units: what Canny's thresholds are counted in. ``"gradient"`` (the paper's):
+            gradient-magnitude units, as ``cv2.Canny`` takes them. ``"mean_gradient"``:
+            multiples of each pre-processed image's own mean gradient magnitude
+            (:func:`wirenet.ops.canny.mean_gradient`), so that one pair of thresholds keeps the
+            same edges on a frame shown darker or brighter; the edges are then ``cv2.Canny(pre,
+            low * s, high * s)`` with ``s`` that image's mean, bit for bit.
 
     Learnable parameters: the Gaussian sigma (with ``learn_blur_sigma``), GSCH's sharpening
     amount, FCH's mask radius, Canny's two thresholds; gradients pass every stage through its
@@ -148,11 +157,14 @@ class PaperFrontEnd(nn.Module):
     """
 
     def __init__(self, camera: CameraModel, params: reference.ReferenceParams, *,
-                 learn_blur_sigma: bool = False) -> None:
+                 learn_blur_sigma: bool = False, canny_units: str = "gradient") -> None:
         super().__init__()
         if not isinstance(params, reference.ReferenceParams):
             raise TypeError(f"params must be a ReferenceParams (see reference.paper_params), "
                             f"got {type(params).__name__}")
+        if canny_units not in CANNY_UNITS:
+            raise ValueError(f"canny_units must be one of {', '.join(CANNY_UNITS)}, got {canny_units!r}")
+        self.canny_units = canny_units
         self.camera = camera
         self.params = params
         self.undistort = Undistort(camera)
@@ -179,6 +191,19 @@ class PaperFrontEnd(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         _, _, height, width = images.shape
+        x, (x0, y0, w, h), hard = self._preprocess(images)
+        scale = mean_gradient(x) if self.canny_units == "mean_gradient" else None
+        edges = self.canny(x, dtype=torch.uint8 if hard else None, scale=scale)
+        if (w, h) == (width, height):
+            return edges
+        return torch.nn.functional.pad(edges, (x0, width - x0 - w, y0, height - y0 - h))
+
+    def preprocess(self, images: torch.Tensor) -> torch.Tensor:
+        """Steps 1-2 alone: the (cropped) 8-bit image Canny sees, ``(B, 1, h, w)``."""
+        return self._preprocess(images)[0]
+
+    def _preprocess(self, images: torch.Tensor):
+        _, _, height, width = images.shape
         # Every stage gives exact 8-bit values; without gradients they travel as uint8, which
         # spares each stage a check of its input and the float copies (a third of the time).
         hard = not torch.is_grad_enabled() or not (
@@ -195,13 +220,11 @@ class PaperFrontEnd(nn.Module):
         if self.highpass is not None:
             x = self.highpass(x, width)
             x = x.to(torch.uint8) if hard else x
-        edges = self.canny(x, dtype=u8)
-        if (w, h) == (width, height):
-            return edges
-        return torch.nn.functional.pad(edges, (x0, width - x0 - w, y0, height - y0 - h))
+        return x, (x0, y0, w, h), hard
 
     def extra_repr(self) -> str:
-        return f"method={self.params.method!r}, camera={self.camera.name or '(unnamed)'}"
+        units = "" if self.canny_units == "gradient" else f", canny_units={self.canny_units!r}"
+        return f"method={self.params.method!r}, camera={self.camera.name or '(unnamed)'}{units}"
 
 
 class PaperSegments(nn.Module):
