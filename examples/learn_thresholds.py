@@ -82,14 +82,15 @@ def run(args: argparse.Namespace, root: Path) -> None:
             for search, k in runs:
                 learn_seed = args.seed if args.learn_seed is None else args.learn_seed
                 learn_seed += k
-                kind = search if learn_seed == args.seed else f"{search} seed {learn_seed}"
-                out = split / (f"{preset}-{search}.json" if learn_seed == args.seed
-                               else f"{preset}-{search}-seed{learn_seed}.json")
+                units = "" if args.canny_units == "gradient" else f" {args.canny_units}"
+                kind = (search if learn_seed == args.seed else f"{search} seed {learn_seed}") + units
+                out = split / (f"{preset}-{kind.replace(' ', '-')}.json".replace("-seed-", "-seed"))
                 start = time.perf_counter()
                 code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--preset", preset,
                                 "--out", str(out), "--search", search, "--epochs", str(args.epochs),
                                 "--batch-size", str(args.batch_size), "--seed", str(learn_seed), "--no-progress",
-                                "--augment", args.augment, "--lr-scale", str(args.lr_scale)])
+                                "--augment", args.augment, "--lr-scale", str(args.lr_scale),
+                                "--canny-units", args.canny_units])
                 if code:
                     raise SystemExit(code)
                 print(f"[{tag}] {preset} {kind}: {time.perf_counter() - start:.0f} s", flush=True)
@@ -149,6 +150,8 @@ if __name__ == "__main__":
     parser.add_argument("--augment", choices=learn.AUGMENTS, default="exposure",
                         help="wirenet learn --augment, for both searches (default exposure)")
     parser.add_argument("--lr-scale", type=float, default=1.0, help="wirenet learn --lr-scale")
+    parser.add_argument("--canny-units", choices=("gradient", "mean_gradient"), default="gradient",
+                        help="wirenet learn --canny-units, for both searches (default gradient, the paper's)")
     parser.add_argument("--searches", nargs="+", choices=learn.SEARCHES, default=list(learn.SEARCHES),
                         help="which searches to run (default both; the hand-set values are always tested)")
     parser.add_argument("--learn-seed", type=int,

@@ -180,11 +180,17 @@ def _params_file(path, **values):
     return path
 
 
+def _camera_file(folder):
+    """:func:`_camera` as a camera file."""
+    path = folder / "camera.json"
+    path.write_text(json.dumps({"fx": 80.0, "fy": 80.0, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
+                                "k1": 0, "k2": 0, "p1": 0, "p2": 0, "k3": 0, "width": W, "height": H}))
+    return path
+
+
 def test_detect_params_uses_them(tmp_path, capsys):
     images = _labelled(tmp_path / "images", [20, 33])
-    camera = tmp_path / "camera.json"
-    camera.write_text(json.dumps({"fx": 80.0, "fy": 80.0, "cx": (W - 1) / 2, "cy": (H - 1) / 2,
-                                  "k1": 0, "k2": 0, "p1": 0, "p2": 0, "k3": 0, "width": W, "height": H}))
+    camera = _camera_file(tmp_path)
     rows = {}
     for name, min_votes in (("easy", 100.0), ("strict", 1e5)):
         params = _params_file(tmp_path / f"{name}.json", min_votes=min_votes)
@@ -354,3 +360,83 @@ def test_learn_command_passes_the_cnn_options_and_names_a_bad_one(tmp_path, caps
                   "--out", str(tmp_path / "bad.json"), flag, "-1"])
         assert exit_info.value.code == 2
         assert f"argument {flag}: must be a finite number >= 0, got -1" in capsys.readouterr().err
+
+
+# ----------------------------------------------------------------------------- thresholds in mean gradients
+
+
+def _reference_median_mean_gradient(folder) -> float:
+    """The median over the folder's images of the mean ``|dx| + |dy|`` (cv2.Sobel) of what GCH's
+    Canny sees, ``cv2.GaussianBlur(undistorted, (5, 5), 1.1)`` (the learnable blur starts from
+    OpenCV's sigma for the size, see ``PaperFrontEnd``): the unit ``train`` converts the paper's
+    thresholds with."""
+    camera = _camera()
+    scales = []
+    for sample in learn.load_labelled(folder):
+        image = cv2.imread(str(sample.path), cv2.IMREAD_GRAYSCALE)
+        seen = cv2.GaussianBlur(cv2.undistort(image, camera.K, camera.dist_coeffs), (5, 5), 1.1)
+        dx = cv2.Sobel(seen, cv2.CV_64F, 1, 0, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        dy = cv2.Sobel(seen, cv2.CV_64F, 0, 1, ksize=3, borderType=cv2.BORDER_REPLICATE)
+        scales.append(float((np.abs(dx) + np.abs(dy)).mean()))
+    return float(torch.tensor(scales, dtype=torch.float64).median())  # the lower middle, as torch's
+
+
+@pytest.mark.parametrize("search", ["gradient", "random"])
+def test_thresholds_in_mean_gradients_start_from_the_papers_and_reach_detect(tmp_path, search):
+    train_dir = _labelled(tmp_path / "train", [20, 33, None, 41])
+    val_dir = _labelled(tmp_path / "val", [25, None])
+    out = tmp_path / "p.json"
+    code = main(["learn", "--train", str(train_dir), "--val", str(val_dir), "--out", str(out), "--search", search,
+                 "--epochs", "2", "--batch-size", "2", "--canny-units", "mean_gradient", "--no-progress",
+                 "--camera", str(_camera_file(tmp_path))])
+    assert code == 0
+    params = learn.load_params(out)
+    assert params["canny_units"] == "mean_gradient"
+    info = params["training"]["RtoR"]
+    s = _reference_median_mean_gradient(train_dir)
+    assert info["mean_gradient_median"] == s
+    # epoch 0 (in the checkpoint's history) holds the paper's thresholds (1, 100) over s
+    start = torch.load(str(out) + ".ckpt.pt", weights_only=True)["views"]["RtoR"]["history"][0]["values"]
+    assert (start["canny_low"], start["canny_high"]) == pytest.approx((1.0 / s, 100.0 / s), rel=1e-12)
+    assert params["views"]["RtoR"]["canny_high"] < 100.0 / 4  # counted in s (about 15), not in gradient units
+    # detect --params runs the pipeline in these units: the same detections as built by hand
+    engine = learn.params_engine(out)
+    images = [_frame(x, k) for k, x in enumerate([20, 33])]
+    pipe = learn.build_learnable("gch", "RtoR", _camera(), values=params["views"]["RtoR"],
+                                 canny_units="mean_gradient").eval()
+    with torch.no_grad():
+        by_hand = pipe(torch.from_numpy(np.stack(images))[:, None]).detections()
+    assert engine(images, _camera(), "RtoR") == by_hand
+    assert pipe.front_end.canny_units == "mean_gradient"
+
+
+def test_one_step_in_mean_gradients_lowers_the_loss_and_keeps_the_values_valid():
+    pipe = learn.build_learnable("gch", "RtoR", _camera(), canny_units="mean_gradient")
+    learn.set_values_(pipe, {"canny_low": 0.07, "canny_high": 7.0})
+    learn._freeze_fixed(pipe)
+    images, truth = _batch([20, 41, None, 30])
+    optimizer = learn._optimizer(pipe, 0.2, canny_unit=1 / 15)
+    before = _loss(pipe, images, truth)
+    optimizer.zero_grad()
+    before.backward()
+    assert all(bool(torch.isfinite(getattr(pipe.front_end.canny, k).grad)) for k in ("low", "high"))
+    optimizer.step()
+    learn.project_(pipe)
+    with torch.no_grad():
+        after = _loss(pipe, images, truth)
+    assert float(after) < float(before.detach())
+    values = learn.get_values(pipe)
+    assert 0 <= values["canny_low"] <= values["canny_high"]
+
+
+def test_canny_units_are_checked(tmp_path):
+    good = json.loads(_params_file(tmp_path / "good.json").read_text())
+    for units, match in (("percent", "canny_units: must be one of gradient, mean_gradient"),):
+        bad = tmp_path / "bad.json"
+        bad.write_text(json.dumps({**good, "canny_units": units}))
+        with pytest.raises(ValueError, match=f"bad.json: {match}"):
+            learn.load_params(bad)
+    with pytest.raises(ValueError, match="--canny-units 'percent'"):
+        learn.train(".", ".", out=tmp_path / "x.json", canny_units="percent")
+    with pytest.raises(ValueError, match="a CNN front-end has no Canny"):
+        learn.train(".", ".", out=tmp_path / "x.json", frontend="cnn", canny_units="mean_gradient")

@@ -150,6 +150,9 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--canny-width", type=_positive_float, default=0.5,
                        help="the Canny surrogate's sigmoid width while training, a fraction of the high "
                             "threshold (default 0.5; the forward pass stays exact)")
+    learn.add_argument("--canny-units", choices=("gradient", "mean_gradient"), default="gradient",
+                       help="Canny's thresholds in gradient-magnitude units (the paper's), or as multiples of "
+                            "each image's own mean gradient, which a darker or brighter frame keeps (default gradient)")
     learn.add_argument("--ridge-weight", type=_non_negative_float, default=1.0,
                        help="--frontend cnn: weight of the dense term that tells the network the labelled "
                             "line's pixels (needs the labels' tilt column, as a twin's has; default 1, 0: off)")
@@ -307,7 +310,7 @@ def _learn(args, parser) -> int:
                        frontend=args.frontend, search=args.search, epochs=args.epochs, patience=args.patience,
                        batch_size=args.batch_size, lr_scale=args.lr_scale, seed=args.seed, camera=camera,
                        augment=args.augment, canny_width=args.canny_width, ridge_weight=args.ridge_weight,
-                       end_to_end=args.end_to_end,
+                       end_to_end=args.end_to_end, canny_units=args.canny_units,
                        device=args.device, restart=args.restart, progress=not args.no_progress, plot=args.plot,
                        log=lambda m: print(m, file=sys.stderr))
     except ValueError as exc:

@@ -57,7 +57,10 @@ A params file is JSON::
      "views": {"RtoR": {"blur_ksize": 5, "blur_sigma": 1.1, "canny_low": 1.0, ...}}, "training": {...}}
 
 With ``"frontend": "cnn"`` each view also holds ``cnn_weights``, a :func:`torch.save` file next to
-the params file (:func:`wirenet.frontends.save_frontend`), named relative to it.
+the params file (:func:`wirenet.frontends.save_frontend`), named relative to it. A top-level
+``"canny_units": "mean_gradient"`` (``train(canny_units=...)``, ``--canny-units``) says that the
+Canny thresholds are multiples of each image's mean gradient magnitude rather than the paper's
+gradient units (``"gradient"``, the default when the key is absent).
 
 Example:
     >>> from wirenet.camera import CameraModel
@@ -89,11 +92,12 @@ from wirenet.data import infer_view, read_gray
 from wirenet.detection import Detection
 from wirenet.frontends import CNNFrontEnd, RidgeNet, load_frontend, save_frontend, sparse_ridges, wire_ridge_loss
 from wirenet.heads import Frame, SoftDetections, soft_argmax
+from wirenet.ops.canny import mean_gradient
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.segments import vertical_band
 
 # _roi: Pipeline.forward's crop rule, shared rather than copied
-from wirenet.pipeline import PaperFrontEnd, Pipeline, _roi
+from wirenet.pipeline import CANNY_UNITS, PaperFrontEnd, Pipeline, _roi
 
 __all__ = ["AUGMENTS", "MAX_BAND_DEG", "PARAMS_FORMAT", "RANGES", "BandVotes", "FoundHead", "Sample", "build_learnable",
            "detection_loss", "evaluate", "exposure", "forward_parts", "get_values", "load_labelled", "load_params",
@@ -205,7 +209,7 @@ class FoundHead(nn.Module):
 
 def build_learnable(preset: str, view: str, camera: CameraModel, *, values: dict[str, Any] | None = None,
                     frontend: str | nn.Module = "paper", device: torch.device | str = "cpu",
-                    cnn_channels: int = 16, seed: int = 0) -> Pipeline:
+                    cnn_channels: int = 16, seed: int = 0, canny_units: str = "gradient") -> Pipeline:
     """The trainable pipeline of ``preset`` for ``view``: front-end -> :class:`BandVotes` -> :class:`FoundHead`.
 
     Args:
@@ -217,6 +221,10 @@ def build_learnable(preset: str, view: str, camera: CameraModel, *, values: dict
         frontend: ``"paper"``, ``"cnn"`` (a new :class:`wirenet.frontends.CNNFrontEnd`) or a
             ready front-end module.
         cnn_channels, seed: the new CNN's width and initialisation.
+        canny_units: the paper front-end's threshold units, ``"gradient"`` or ``"mean_gradient"``
+            (:class:`wirenet.pipeline.PaperFrontEnd`); the values are then multiples of each
+            image's mean gradient, and the hand-set start is the paper's thresholds in those units
+            only after :func:`train` converts them.
 
     Example:
         >>> from wirenet.camera import CameraModel
@@ -228,7 +236,7 @@ def build_learnable(preset: str, view: str, camera: CameraModel, *, values: dict
     if isinstance(frontend, nn.Module):
         front = frontend
     elif frontend == "paper":
-        front = PaperFrontEnd(camera, params, learn_blur_sigma=True)
+        front = PaperFrontEnd(camera, params, learn_blur_sigma=True, canny_units=canny_units)
     elif frontend == "cnn":
         front = CNNFrontEnd(camera, channels=cnn_channels, seed=seed)
     else:
@@ -595,14 +603,17 @@ def evaluate(pipeline: Pipeline, data, *, batch_size: int = 4) -> dict[str, floa
 # ----------------------------------------------------------------------------- training
 
 
-def _optimizer(pipeline: Pipeline, lr_scale: float) -> torch.optim.Optimizer:
+def _optimizer(pipeline: Pipeline, lr_scale: float, *, canny_unit: float = 1.0) -> torch.optim.Optimizer:
     """Adam with a step size per parameter in its own units (Adam's steps are about ``lr`` whatever the
-    gradient's size, and a Canny threshold, a log-sigma and a conv weight live on different scales)."""
+    gradient's size, and a Canny threshold, a log-sigma and a conv weight live on different scales).
+
+    ``canny_unit``: one gradient-magnitude unit in the thresholds' units (``1 / s`` for thresholds
+    counted in a mean gradient ``s``), the smallest step a threshold takes."""
     slots = _slots(pipeline)
     values = get_values(pipeline)
     steps = {"blur_sigma": 0.1, "sharpen_amount": 0.1, "band_deg": 0.5, "min_votes": 0.1, "temperature": 0.1,
-             "canny_low": max(1.0, 0.08 * values.get("canny_low", 0.0)),
-             "canny_high": max(1.0, 0.08 * values.get("canny_high", 0.0)),
+             "canny_low": max(canny_unit, 0.08 * values.get("canny_low", 0.0)),
+             "canny_high": max(canny_unit, 0.08 * values.get("canny_high", 0.0)),
              "fourier_radius": max(1.0, 0.08 * values.get("fourier_radius", 0.0))}
     groups, seen = [], set()
     for key, (module, attr, _) in slots.items():
@@ -626,8 +637,9 @@ def _freeze_fixed(pipeline: Pipeline) -> None:
             p.requires_grad_(False)
 
 
-def _draw(rng: np.random.Generator, start: dict[str, Any]) -> dict[str, Any]:
-    """One random-search candidate: each learnable value drawn over a range around the paper's."""
+def _draw(rng: np.random.Generator, start: dict[str, Any], *, canny_unit: float = 1.0) -> dict[str, Any]:
+    """One random-search candidate: each learnable value drawn over a range around the paper's
+    (Canny's high threshold 5 to 300 gradient units, ``canny_unit`` each)."""
     def log_uniform(lo: float, hi: float) -> float:
         return float(math.exp(rng.uniform(math.log(lo), math.log(hi))))
 
@@ -639,7 +651,7 @@ def _draw(rng: np.random.Generator, start: dict[str, Any]) -> dict[str, Any]:
     if "fourier_radius" in start:
         values["fourier_radius"] = log_uniform(10.0, 1000.0)
     if "canny_high" in start:
-        high = log_uniform(5.0, 300.0)
+        high = log_uniform(5.0 * canny_unit, 300.0 * canny_unit)
         values["canny_high"], values["canny_low"] = high, float(rng.uniform(0.0, high))
     values["band_deg"] = float(rng.uniform(1.0, MAX_BAND_DEG))
     values["min_votes"] = start["min_votes"] * log_uniform(0.25, 4.0)
@@ -655,7 +667,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
           view: str | None = None, frontend: str = "paper", search: str = "gradient", epochs: int = 6,
           patience: int = 3, batch_size: int = 4, lr_scale: float = 1.0, seed: int = 0, cnn_channels: int = 16,
           augment: str = "none", canny_width: float = DEFAULT_CANNY_WIDTH, ridge_weight: float = 1.0,
-          end_to_end: float = 0.0,
+          end_to_end: float = 0.0, canny_units: str = "gradient",
           camera: CameraModel | None = None, device: str = "cpu", restart: bool = False, progress: bool = True,
           plot: str | os.PathLike | None = None, log: Callable[[str], None] = print,
           stop_after_epochs: int | None = None) -> dict[str, Any]:
@@ -694,6 +706,13 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             (:func:`exposure`), and both searches validate on the validation images plus one
             copy of each, darker (1/4 to 1/2) or brighter (2 to 4), so that the parameters they
             keep hold up under other light (e.g. a dark session never trained on).
+        canny_units: ``"gradient"`` (the paper's thresholds, in gradient-magnitude units) or
+            ``"mean_gradient"``: the thresholds learnt (or drawn) are multiples of each image's
+            own mean gradient magnitude (:class:`wirenet.pipeline.PaperFrontEnd`), so that a frame
+            shown darker or brighter keeps its edges. Both searches then start from the paper's
+            thresholds divided by the median mean gradient ``s`` of the view's training images,
+            and count a threshold's smallest step (and random search its range) in units of ``1 / s``.
+            Written to the params file as its top-level ``"canny_units"``.
         camera: the camera of every image; ``None``: each view's camera from the paper.
         restart: ignore an existing checkpoint.
         plot: where to draw loss and validation rate per epoch (PNG; needs matplotlib);
@@ -723,6 +742,10 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         raise ValueError(f"--augment {augment!r}: choose one of {', '.join(AUGMENTS)}")
     if view is not None and view not in paper.VIEWS:
         raise ValueError(f"--view {view!r}: choose one of {', '.join(paper.VIEWS)}")
+    if canny_units not in CANNY_UNITS:
+        raise ValueError(f"--canny-units {canny_units!r}: choose one of {', '.join(CANNY_UNITS)}")
+    if canny_units != "gradient" and frontend == "cnn":
+        raise ValueError("--canny-units applies to the paper's front-end; a CNN front-end has no Canny")
     if search == "random" and frontend == "cnn":
         raise ValueError("--search random draws the preset's parameters; a CNN front-end is trained by gradient")
     for name, value in (("epochs", epochs), ("batch_size", batch_size), ("patience", patience)):
@@ -741,6 +764,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
                                views=views, frontend=frontend, search=search, batch_size=batch_size,
                                lr_scale=lr_scale, seed=seed, cnn_channels=cnn_channels, camera=camera,
                                augment=augment, canny_width=canny_width,
+                               **({"canny_units": canny_units} if canny_units != "gradient" else {}),
                                **({"ridge_weight": ridge_weight, "end_to_end": end_to_end} if frontend == "cnn" else {}))
     state: dict[str, Any] = {"fingerprint": fingerprint, "views": {}}
     if ckpt_path.exists() and not restart:
@@ -751,6 +775,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         log(f"resuming from {ckpt_path}")
     result: dict[str, Any] = {"format": PARAMS_FORMAT, "preset": preset, "frontend": frontend,
                               "name": "cnn" if frontend == "cnn" else f"{preset}-{'learned' if search == 'gradient' else 'random'}",
+                              **({"canny_units": canny_units} if canny_units != "gradient" else {}),
                               "views": {}, "training": {}}
     epochs_run = 0
     for v in views:
@@ -764,12 +789,21 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             val_data = _with_exposures(val_data, seed)
         n_train = sum(len(x) for _, x, _ in train_data)
         pipeline = build_learnable(preset, v, base, frontend=frontend, device=device, cnn_channels=cnn_channels,
-                                   seed=seed)
+                                   seed=seed, canny_units=canny_units)
         _freeze_fixed(pipeline)
+        canny_unit, scale_info = 1.0, {}
+        if canny_units == "mean_gradient":
+            typical = _median_mean_gradient(pipeline, train_data, batch_size)
+            if not typical > 0:
+                raise ValueError(f"{train_dir}: the training images of view {v} have no gradient at all; "
+                                 f"thresholds relative to it (--canny-units mean_gradient) are undefined")
+            canny_unit, scale_info = 1.0 / typical, {"mean_gradient_median": typical}
+            hand = reference.paper_params(preset, v)
+            set_values_(pipeline, {"canny_low": hand.canny_low * canny_unit, "canny_high": hand.canny_high * canny_unit})
         if isinstance(pipeline.front_end, PaperFrontEnd):
             pipeline.front_end.canny.relative_temperature = float(canny_width)
         hand_set = get_values(pipeline)
-        optimizer = _optimizer(pipeline, lr_scale) if search == "gradient" else None
+        optimizer = _optimizer(pipeline, lr_scale, canny_unit=canny_unit) if search == "gradient" else None
         vs = state["views"].get(v)
         if vs is None:
             vs = {"epoch": 0, "history": [], "best": None, "bad_epochs": 0, "done": False, "evaluations": 0}
@@ -819,7 +853,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
                 else:
                     # candidate `epoch` (the hand-set values were candidate 0, on the validation set only)
                     rng = np.random.default_rng([seed, paper.VIEWS.index(v), epoch])
-                    set_values_(pipeline, _draw(rng, hand_set))
+                    set_values_(pipeline, _draw(rng, hand_set, canny_unit=canny_unit))
                     project_(pipeline)
                     train_metrics = evaluate(pipeline, train_data, batch_size=batch_size)
                     train_loss = train_metrics["loss"]
@@ -858,7 +892,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         result["views"][v] = entry
         result["training"][v] = {
             "train": str(train_dir), "val": str(val_dir), "train_images": n_train, "search": search,
-            "augment": augment, "canny_width": canny_width,
+            "augment": augment, "canny_width": canny_width, **scale_info,
             **({"ridge_weight": ridge_weight, "end_to_end": end_to_end} if frontend == "cnn" else {}), "val_images": sum(len(x) for _, x, _ in val_data),
             "best_epoch": best["epoch"], "val_rate": best["val_rate"], "hand_set_val_rate": vs["hand_set_val_rate"],
             "evaluations": vs["evaluations"], "seconds": round(vs.get("seconds", 0.0), 1),
@@ -869,6 +903,16 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     save_params(out, result)
     _plot(result, Path(plot) if plot else out.with_suffix(".png"), log)
     return result
+
+
+def _median_mean_gradient(pipeline: Pipeline, data, batch_size: int) -> float:
+    """The median over ``data``'s images of the mean gradient of what Canny sees (its threshold scale)."""
+    front = pipeline.front_end
+    scales = []
+    with torch.no_grad():
+        for batch, _, _ in _batches(data, batch_size, None):
+            scales.append(mean_gradient(front.preprocess(batch.to(pipeline.device))).cpu())
+    return float(torch.cat(scales).median())
 
 
 def _snapshot(pipeline: Pipeline, metrics: dict[str, float], epoch: int) -> dict[str, Any]:
@@ -960,6 +1004,10 @@ def _check_params(params: Any, path: Path) -> None:
         raise bad("frontend", f"must be one of {', '.join(FRONTENDS)}, got {params.get('frontend')!r}")
     if not isinstance(params.get("name", ""), str):
         raise bad("name", "must be a string")
+    if params.get("canny_units", "gradient") not in CANNY_UNITS:
+        raise bad("canny_units", f"must be one of {', '.join(CANNY_UNITS)}, got {params.get('canny_units')!r}")
+    if params.get("canny_units", "gradient") != "gradient" and params.get("frontend", "paper") != "paper":
+        raise bad("canny_units", "applies to the paper's front-end only (a cnn front-end has no Canny)")
     views = params.get("views")
     if not isinstance(views, dict) or not views:
         raise bad("views", "must be an object with one entry per view (LtoL, LtoR, RtoL, RtoR)")
@@ -1025,7 +1073,8 @@ def params_engine(params: dict[str, Any] | str | os.PathLike, *, device: str = "
             frontend: Any = "paper"
             if params.get("frontend") == "cnn":
                 frontend = CNNFrontEnd(camera, net=load_frontend(base / values["cnn_weights"]))
-            pipe = build_learnable(params["preset"], key, camera, values=values, frontend=frontend, device=device)
+            pipe = build_learnable(params["preset"], key, camera, values=values, frontend=frontend, device=device,
+                                   canny_units=params.get("canny_units", "gradient"))
             pipelines[(key, camera)] = pipe.eval()
         pipe = pipelines[(key, camera)]
         with torch.no_grad():
