@@ -2,6 +2,7 @@
 
     python bench/learn.py                                     # 2000x1500 (the learning example's size), all presets
     python bench/learn.py --sizes 1000x750 --presets gch --images 4 --view RtoR
+    python bench/learn.py --canny-units mean_gradient           # thresholds in each frame's mean gradient
 
 A random search (the paper's way of setting thresholds) pays one pipeline run per candidate and
 image: with OpenCV that is :func:`wirenet.reference.detect`, in torch the learnable pipeline's
@@ -73,7 +74,9 @@ def worker(args: argparse.Namespace) -> None:
     if args.impl == "opencv":
         run = opencv_loop(args.preset, args.view, frames)
     else:
-        pipeline = learn.build_learnable(args.preset, args.view, camera)
+        pipeline = learn.build_learnable(args.preset, args.view, camera, canny_units=args.canny_units)
+        if args.canny_units == "mean_gradient":  # the paper's thresholds over a typical frame's mean gradient
+            learn.set_values_(pipeline, {"canny_low": 1.0 / 15, "canny_high": 100.0 / 15})
         learn._freeze_fixed(pipeline)
         pipeline.front_end.canny.relative_temperature = learn.DEFAULT_CANNY_WIDTH
         optimizer = learn._optimizer(pipeline, 1.0)
@@ -107,6 +110,9 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=2)
     parser.add_argument("--threads", type=int, default=1,
                         help="torch and cv2 threads (default 1, as wirenet learn's --threads)")
+    parser.add_argument("--canny-units", choices=("gradient", "mean_gradient"), default="gradient",
+                        help="the torch pipeline's Canny threshold units (wirenet learn --canny-units); "
+                             "OpenCV's pipeline is the paper's either way")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/learn.json")
     # internal: run one implementation in this process
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
@@ -129,7 +135,8 @@ def main() -> None:
                 for impl in IMPLS:
                     command = [sys.executable, __file__, "--worker", "--impl", impl, "--preset", preset,
                                "--batch", str(args.batch), "--frames", str(frames), "--truth", str(truth),
-                               "--repeats", str(args.repeats), "--view", args.view, "--threads", str(args.threads)]
+                               "--repeats", str(args.repeats), "--view", args.view, "--threads", str(args.threads),
+                               "--canny-units", args.canny_units]
                     done = subprocess.run(command, capture_output=True, text=True)
                     if done.returncode != 0:  # e.g. out of memory: report, go on
                         print(f"{preset:6s} {size:>10s} {impl:>14s}   failed: {done.stderr.strip()[-300:]}")
@@ -147,7 +154,8 @@ def main() -> None:
 
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(torch=torch.__version__, cv2=cv2.__version__, threads=args.threads, images=args.images,
-                batch=args.batch, repeats=args.repeats, view=args.view, machine=platform.machine(),
+                batch=args.batch, repeats=args.repeats, view=args.view, canny_units=args.canny_units,
+                machine=platform.machine(),
                 processor=platform.processor())
     args.out.write_text(json.dumps({"meta": meta, "records": records}, indent=1) + "\n")
     print(f"wrote {args.out}")
