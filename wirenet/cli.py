@@ -152,7 +152,7 @@ def build_parser() -> argparse.ArgumentParser:
                             "threshold (default 0.5; the forward pass stays exact)")
     learn.add_argument("--canny-units", choices=("gradient", "mean_gradient"), default="gradient",
                        help="Canny's thresholds in gradient-magnitude units (the paper's), or as multiples of "
-                            "each image's own mean gradient, which a darker or brighter frame keeps (default gradient)")
+                            "each image's own mean gradient, which follow a darker or brighter frame (default gradient)")
     learn.add_argument("--ridge-weight", type=_non_negative_float, default=1.0,
                        help="--frontend cnn: weight of the dense term that tells the network the labelled "
                             "line's pixels (needs the labels' tilt column, as a twin's has; default 1, 0: off)")

@@ -222,9 +222,9 @@ def build_learnable(preset: str, view: str, camera: CameraModel, *, values: dict
             ready front-end module.
         cnn_channels, seed: the new CNN's width and initialisation.
         canny_units: the paper front-end's threshold units, ``"gradient"`` or ``"mean_gradient"``
-            (:class:`wirenet.pipeline.PaperFrontEnd`); the values are then multiples of each
-            image's mean gradient, and the hand-set start is the paper's thresholds in those units
-            only after :func:`train` converts them.
+            (:class:`wirenet.pipeline.PaperFrontEnd`); with ``"mean_gradient"`` the thresholds
+            are multiples of each image's mean gradient. The pipeline starts from the paper's
+            numbers either way; :func:`train` converts them to the new units.
 
     Example:
         >>> from wirenet.camera import CameraModel
@@ -708,8 +708,8 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             keep hold up under other light (e.g. a dark session never trained on).
         canny_units: ``"gradient"`` (the paper's thresholds, in gradient-magnitude units) or
             ``"mean_gradient"``: the thresholds learnt (or drawn) are multiples of each image's
-            own mean gradient magnitude (:class:`wirenet.pipeline.PaperFrontEnd`), so that a frame
-            shown darker or brighter keeps its edges. Both searches then start from the paper's
+            own mean gradient magnitude (:class:`wirenet.pipeline.PaperFrontEnd`), which follow
+            a frame shown darker or brighter. Both searches then start from the paper's
             thresholds divided by the median mean gradient ``s`` of the view's training images,
             and count a threshold's smallest step (and random search its range) in units of ``1 / s``.
             Written to the params file as its top-level ``"canny_units"``.

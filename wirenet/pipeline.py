@@ -141,8 +141,8 @@ class PaperFrontEnd(nn.Module):
         canny_units: what Canny's thresholds are counted in. ``"gradient"`` (the paper's):
             gradient-magnitude units, as ``cv2.Canny`` takes them. ``"mean_gradient"``:
             multiples of each pre-processed image's own mean gradient magnitude
-            (:func:`wirenet.ops.canny.mean_gradient`), so that one pair of thresholds keeps the
-            same edges on a frame shown darker or brighter; the edges are then ``cv2.Canny(pre,
+            (:func:`wirenet.ops.canny.mean_gradient`), so that one pair of thresholds follows a
+            frame shown darker or brighter; the edges are then ``cv2.Canny(pre,
             low * s, high * s)`` with ``s`` that image's mean, bit for bit.
 
     Learnable parameters: the Gaussian sigma (with ``learn_blur_sigma``), GSCH's sharpening

@@ -156,9 +156,10 @@ def gradient_magnitude(dx: torch.Tensor, dy: torch.Tensor, *, l2_gradient: bool 
 def mean_gradient(image: torch.Tensor, *, aperture_size: int = 3) -> torch.Tensor:
     """Per image, the mean over its pixels of Canny's L1 gradient magnitude ``|dx| + |dy|``.
 
-    The scale of the thresholds that :class:`Canny` takes with ``scale=``: a threshold of
-    ``k * mean_gradient(image)`` keeps the same edges when the whole image is shown brighter or
-    darker (up to rounding and clipping), where a fixed threshold does not. ``dx``, ``dy`` are
+    The scale of the thresholds that :class:`Canny` takes with ``scale=``. Shown ``f`` times
+    darker, an image's magnitudes and their mean both shrink about ``f``-fold (8-bit rounding and
+    clipping aside), so thresholds ``k * mean_gradient(image)`` keep most of its edges where
+    fixed ones lose the faint ones (measured in ``tests/test_canny.py``). ``dx``, ``dy`` are
     OpenCV's Sobel derivatives with BORDER_REPLICATE, unscaled (for ``aperture_size=7`` too:
     the value is in the units of the thresholds, which OpenCV divides by 16 together with the
     derivatives). Exact on 8-bit input: integer sums in int64, one float64 division, so it
