@@ -184,9 +184,14 @@ def test_compiled_votes_equal_opencv(monkeypatch):
 
 
 @pytest.mark.parametrize("device", DEVICES)
-def test_batches_are_independent(device):
+@pytest.mark.parametrize("group_votes", [None, 1])
+def test_batches_are_independent(device, group_votes, monkeypatch):
+    """Images replayed together (the default) or one at a time (a vote budget of 1) give what
+    each gives alone, an empty map included."""
+    if group_votes is not None:
+        monkeypatch.setattr(hp_module, "_PAIRS_PER_GROUP", group_votes)
     rng = np.random.default_rng(5)
-    maps = ((rng.random((3, 50, 70)) < 0.08) * 255).astype(np.uint8)
+    maps = ((rng.random((4, 50, 70)) < 0.08) * 255).astype(np.uint8)
     cv2.line(maps[1], (3, 2), (60, 45), 255)
     maps[2] = 0
     options = dict(threshold=6, min_line_length=8, max_line_gap=2)
@@ -195,6 +200,21 @@ def test_batches_are_independent(device):
         alone = hough_lines_probabilistic(torch.from_numpy(edges)[None, None].to(device), **options)[0]
         assert torch.equal(segments, alone)
     assert together[2].shape == (0, 4)
+
+
+def test_long_walks_equal_opencv():
+    """Walks that go on past each round of steps (32, 128, 512, then across the image), at
+    several angles and with gaps, in one batch with a map that has nothing to walk."""
+    maps = np.zeros((3, 120, 1300), np.uint8)
+    rng = np.random.default_rng(11)
+    for length, row in ((100, 10), (400, 30), (1000, 50), (1290, 70)):
+        maps[0, row, 5:5 + length] = 255
+    for (x1, y1), (x2, y2) in (((0, 0), (1299, 119)), ((20, 119), (900, 3)), ((600, 0), (640, 119))):
+        cv2.line(maps[1], (x1, y1), (x2, y2), 255)
+    maps[:2][rng.random((2, 120, 1300)) < 0.05] = 0  # gaps shorter and longer than max_line_gap
+    maps[:2][rng.random((2, 120, 1300)) < 0.002] = 255
+    compared = _assert_equal_to_opencv(maps, threshold=20, min_line_length=30, max_line_gap=2)
+    assert compared >= 6
 
 
 @pytest.mark.parametrize("kwargs,match", [

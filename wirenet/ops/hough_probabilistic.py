@@ -47,6 +47,8 @@ _FIRST_CHUNK, _MIN_CHUNK, _MAX_CHUNK = 512, 32, 16384
 _FIRST_STEPS = 32
 #: (point, angle) votes computed at a time when finding the cells that can reach the threshold.
 _PAIRS_PER_CHUNK = 1 << 22
+#: votes of the images replayed together at most (6 bytes each; a dense map can have 100 M).
+_PAIRS_PER_GROUP = 1 << 25
 
 
 class _Grid(NamedTuple):
@@ -151,77 +153,98 @@ def _drawn_order(drawn: torch.Tensor) -> torch.Tensor:
 
 
 class _Walks(NamedTuple):
-    ends: torch.Tensor  # (E, 2, 2) int64: per walk and direction the end's (x, y)
+    ends: torch.Tensor  # (E, 2, 2) int64: per walk and direction the end's (x, y), in its image
     walk: torch.Tensor  # (M,) int64: the walk each cleared pixel belongs to
-    pixel: torch.Tensor  # (M,) int64: flat index of the pixel (edge pixels between the two ends)
+    pixel: torch.Tensor  # (M,) int64: flat index of the pixel in the batch's mask (edge pixels between the two ends)
     unfinished: torch.Tensor | None  # (E,) bool: a direction did not stop within the steps computed
 
 
-def _walks(mask: torch.Tensor, height: int, width: int, x: torch.Tensor, y: torch.Tensor,
+def _walks(mask: torch.Tensor, height: int, width: int, x: torch.Tensor, y: torch.Tensor, base: torch.Tensor,
            tab_a: torch.Tensor, tab_b: torch.Tensor, max_line_gap: int, steps: int) -> _Walks:
     """OpenCV's two walks from points ``(x, y)`` along direction ``(a, b) = (-sin, cos)`` (float32),
     in 16.16 fixed point, over ``mask`` as it is now: where each stops, and the edge pixels it
-    clears (those from the point to the last edge pixel before the stop, in both directions)."""
+    clears (those from the point to the last edge pixel before the stop, in both directions).
+    ``mask`` holds a group of images one after the other; ``base`` is the offset of each walk's image.
+
+    OpenCV steps one pixel along the major axis and ``minor / 2**16`` along the other, from the
+    pixel's centre (``(c << 16) + 2**15``); the minor coordinate after ``t`` steps is therefore
+    ``c + ((2**15 + t * minor) >> 16)``, the same offsets for every start, so the walk is
+    computed as offsets from the point (in int32 while they fit).
+    """
     device = x.device
+    index = torch.int32 if steps < (1 << 15) and mask.numel() < (1 << 31) else torch.long
     flat_step = tab_a.abs() > tab_b.abs()  # OpenCV's xflag: one column per step
-    one = torch.ones_like(x)
+    major = torch.where(flat_step, tab_a, tab_b)
     # the minor axis' increment, cvRound(b * 2**16 / |a|) in float32 (the other denominator is unused)
-    minor = torch.where(flat_step, tab_b, tab_a) * float(1 << _SHIFT) / torch.where(flat_step, tab_a, tab_b).abs()
-    minor = torch.round(minor).long()
-    dx = torch.where(flat_step, torch.where(tab_a > 0, one, -one), minor)
-    dy = torch.where(flat_step, minor, torch.where(tab_b > 0, one, -one))
-    half = 1 << (_SHIFT - 1)
-    x0 = torch.where(flat_step, x, (x << _SHIFT) + half)
-    y0 = torch.where(flat_step, (y << _SHIFT) + half, y)
-    t = torch.arange(steps, device=device)
-    sign = torch.tensor([1, -1], device=device)
-    tt = (sign[:, None] * t[None, :])[None]  # (1, 2, T)
-    fx = x0[:, None, None] + tt * dx[:, None, None]
-    fy = y0[:, None, None] + tt * dy[:, None, None]
+    minor = torch.round(torch.where(flat_step, tab_b, tab_a) * float(1 << _SHIFT) / major.abs()).to(index)
+    t = torch.arange(steps, device=device, dtype=index)
+    signed = torch.stack([t, -t])[None]  # (1, 2, T): both directions
+    along = torch.where(major > 0, 1, -1).to(index)[:, None, None] * signed
+    across = (minor[:, None, None] * signed + (1 << (_SHIFT - 1))) >> _SHIFT
     fs = flat_step[:, None, None]
-    px = torch.where(fs, fx, fx >> _SHIFT)
-    py = torch.where(fs, fy >> _SHIFT, fy)
+    px = torch.where(fs, along, across).add_(x.to(index)[:, None, None])
+    py = torch.where(fs, across, along).add_(y.to(index)[:, None, None])
     inside = (px >= 0) & (px < width) & (py >= 0) & (py < height)
-    pixel = torch.where(inside, py * width + px, torch.zeros_like(px))
+    pixel = (py * width).add_(px).add_(base.to(index)[:, None, None]).masked_fill_(~inside, 0)
     edge = mask[pixel] & inside
     # the walk reads step t unless it left the image; it stops there, or after max_line_gap + 1
     # empty steps in a row; its end is the last edge pixel before the stop
-    last_edge = torch.cummax(torch.where(edge, t, torch.full_like(t, -1)), dim=-1).values
+    last_edge = torch.cummax(torch.where(edge, t, -1), dim=-1).values
     stop = ~inside | (t - last_edge > max_line_gap)
     stopped = stop.any(dim=-1)
-    stop_at = torch.where(stopped, stop.to(torch.int8).argmax(dim=-1),
-                          torch.full_like(stopped, steps - 1, dtype=torch.long))
-    end_t = last_edge.gather(-1, stop_at[..., None])[..., 0]  # (E, 2)
-    ends = torch.stack([px.gather(-1, end_t.clamp(min=0)[..., None])[..., 0],
-                        py.gather(-1, end_t.clamp(min=0)[..., None])[..., 0]], dim=-1)
-    cleared = edge & (t <= end_t[..., None])
+    stop_at = torch.where(stopped, stop.to(torch.int8).argmax(dim=-1), steps - 1)
+    end_t = last_edge.gather(-1, stop_at[..., None].to(last_edge.dtype).long())  # (E, 2, 1)
+    at_end = end_t.clamp(min=0).long()
+    ends = torch.cat([px.gather(-1, at_end), py.gather(-1, at_end)], dim=-1).long()  # (E, 2, 2)
+    cleared = edge & (t <= end_t)
     cleared[:, 1, 0] = False  # the point itself is walked in both directions
     walk = torch.nonzero(cleared, as_tuple=True)[0]
-    return _Walks(ends, walk, pixel[cleared], ~stopped.all(dim=1))
+    return _Walks(ends, walk, pixel[cleared].long(), ~stopped.all(dim=1))
 
 
-def _interference_bound(walks: _Walks, events: torch.Tensor, pixel: torch.Tensor, valid: torch.Tensor) -> int:
-    """The first chunk position a walk of the chunk would have changed: the point of a walk that
-    clears a pixel an earlier walk cleared, or a voting point that an earlier point's walk clears
-    (``len(pixel)`` when there is none)."""
-    bound = pixel.numel()
+def _walk_on(walks: _Walks, longer: torch.Tensor, walk, steps: int, full_steps: int) -> _Walks:
+    """``walks`` with the walks ``longer`` (which went on past ``steps``) walked to their stops:
+    ``walk(which, steps)`` walks the walks ``which`` that far. Four times as far each round, up to
+    ``full_steps`` (past the image): most go on for a few hundred steps, not across the image."""
+    ends, walk_of, pixels = walks.ends.clone(), [walks.walk[~walks.unfinished[walks.walk]]], \
+        [walks.pixel[~walks.unfinished[walks.walk]]]
+    while longer.numel() > 0:
+        steps = min(4 * steps, full_steps)
+        more = walk(longer, steps)
+        done = ~more.unfinished if steps < full_steps else torch.ones_like(more.unfinished)
+        ends[longer[done]] = more.ends[done]
+        kept = done[more.walk]
+        walk_of.append(longer[more.walk[kept]])
+        pixels.append(more.pixel[kept])
+        longer = longer[~done]
+    return _Walks(ends, torch.cat(walk_of), torch.cat(pixels), None)
+
+
+def _lower_bound(bound: torch.Tensor, image: torch.Tensor, position: torch.Tensor) -> None:
+    """``bound[i] = min(bound[i], position)`` for every chunk ``position`` of image ``i``."""
+    if position.numel() > 0:
+        bound.scatter_reduce_(0, image[position], position, "amin")
+
+
+def _interference_bound(walks: _Walks, events: torch.Tensor, pixel: torch.Tensor, valid: torch.Tensor,
+                        image: torch.Tensor, bound: torch.Tensor) -> None:
+    """Lower each image's ``bound`` to the first chunk position a walk of its chunk would have
+    changed: the point of a walk that clears a pixel an earlier walk cleared, or a voting point
+    that an earlier point's walk clears. ``image`` is the image of each chunk position; pixels of
+    different images differ, so every comparison stays within one image."""
     if walks.pixel.numel() == 0:
-        return bound
+        return
     # sorted by pixel, then walk: a pixel's first entry holds the first walk that clears it
     n_walks = events.numel()
     key = torch.sort(walks.pixel * n_walks + walks.walk).values
     by_pixel, walk_of = key // n_walks, key % n_walks
     repeat = torch.nonzero(by_pixel[1:] == by_pixel[:-1], as_tuple=True)[0]
-    if repeat.numel() > 0:
-        bound = min(bound, int(events[walk_of[repeat + 1].min()]))
+    _lower_bound(bound, image, events[walk_of[repeat + 1]])
     voters = torch.nonzero(valid, as_tuple=True)[0]
     where = torch.searchsorted(by_pixel, pixel[voters]).clamp(max=by_pixel.numel() - 1)
     hit = torch.nonzero(by_pixel[where] == pixel[voters], as_tuple=True)[0]
     cleared_by = walk_of[where[hit]]
-    noticed = voters[hit][events[cleared_by] < voters[hit]]
-    if noticed.numel() > 0:
-        bound = min(bound, int(noticed.min()))
-    return bound
+    _lower_bound(bound, image, voters[hit][events[cleared_by] < voters[hit]])
 
 
 def _live_pairs(points: torch.Tensor, order: torch.Tensor, cells, num_angle: int, num_cells: int,
@@ -284,16 +307,24 @@ def _cells(x: torch.Tensor, y: torch.Tensor, tab_cos: torch.Tensor, tab_sin: tor
 _CELLS_COMPILED = CompiledKernel(_cells, dynamic=True)
 
 
-def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length: int,
-               max_line_gap: int) -> torch.Tensor:
-    """``cv2.HoughLinesP`` on one ``(H, W)`` edge map (non-zero = edge): ``(N, 4)`` int32."""
+class _Live(NamedTuple):
+    """One image's edge points and the votes of them that can matter (see :func:`_live_pairs`)."""
+    points: torch.Tensor  # (N,) int64: every edge pixel, row-major (flat index in the image)
+    pixel: torch.Tensor  # (L,) int64: the pixels with a vote that can matter, in visiting order
+    first: torch.Tensor  # (L + 1,) int64: where each one's votes start; the last entry the total
+    angle: torch.Tensor  # (P,) int16 or int32: each vote's angle
+    cell: torch.Tensor  # (P,) int32: each vote's flat cell in the image's (Θ, R) accumulator
+
+
+def _live_points(edge: torch.Tensor, grid: _Grid, threshold: int) -> _Live | None:
+    """The edge points of one ``(H, W)`` map (non-zero = edge) in OpenCV's visiting order, with
+    their votes that can matter; ``None`` when no point can start a walk."""
     height, width = edge.shape
     device = edge.device
-    empty = torch.zeros(0, 4, dtype=torch.int32, device=device)
     points = flat_nonzero(edge.reshape(-1))  # row-major
     count = points.numel()
     if count == 0:
-        return empty
+        return None
     order = points[opencv_visit_order(count).to(device)]
     num_angle, num_rho = grid.num_angle, grid.num_rho
     # flat accumulator index of angle n's row plus the offset of rho = 0
@@ -308,15 +339,56 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         out = _CELLS_COMPILED(xf, yf, *tabs) if compiled and xf.numel() > 0 else None
         return out if out is not None else _cells(xf, yf, *tabs)
 
-    live, pair_start_t, pair_angle, pair_cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho,
-                                                            max(threshold, 1))
-    num_live = live.numel()
-    if num_live == 0:
-        return empty
-    mask = torch.zeros(height * width, dtype=torch.bool, device=device)  # edge points not cleared yet
-    mask[points] = True
-    live_pixel = order[live]
-    pair_start = pair_start_t.tolist()
+    live, first, angle, cell = _live_pairs(points, order, cells, num_angle, num_angle * num_rho, max(threshold, 1))
+    if live.numel() == 0:
+        return None
+    return _Live(points, order[live], first, angle, cell)
+
+
+def _ranges(starts: torch.Tensor, lengths: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The concatenated ranges ``starts[i] .. starts[i] + lengths[i] - 1``, and which range each
+    entry belongs to."""
+    which = torch.repeat_interleave(torch.arange(lengths.numel(), device=lengths.device), lengths)
+    offsets = torch.cumsum(lengths, 0) - lengths
+    return starts[which] + torch.arange(which.numel(), device=lengths.device) - offsets[which], which
+
+
+def _replay(lives: list[_Live], height: int, width: int, grid: _Grid, threshold: int, min_line_length: int,
+            max_line_gap: int) -> list[torch.Tensor]:
+    """OpenCV's state machine over the live points of a group of images at once: ``(N, 4)`` int32
+    segments per image.
+
+    The images share nothing but the tensors: each one's pixels, cells and points are offset into
+    one flat mask, accumulator and point list, and each goes through its own chunks; every step
+    of the loop serves all the images that still have points, so the per-step costs (many small
+    tensor operations) are paid once per step of the group rather than once per image.
+    """
+    device = lives[0].pixel.device
+    n_images = len(lives)
+    num_cells, image_pixels = grid.num_angle * grid.num_rho, height * width
+    counts = [live.pixel.numel() for live in lives]
+    live_base = [0]
+    pair_base = [0]
+    for live in lives:
+        live_base.append(live_base[-1] + live.pixel.numel())
+        pair_base.append(pair_base[-1] + live.cell.numel())
+    cell_dtype = torch.int32 if n_images * num_cells <= torch.iinfo(torch.int32).max else torch.long
+
+    def joined(parts: list[torch.Tensor]) -> torch.Tensor:
+        # one image's votes are used as they are: a dense map holds hundreds of MB of them
+        return parts[0] if len(parts) == 1 else torch.cat(parts)
+
+    live_pixel = joined([live.pixel + g * image_pixels for g, live in enumerate(lives)])
+    pair_start_t = joined([live.first[:-1] + pair_base[g] for g, live in enumerate(lives)]
+                          + [torch.tensor([pair_base[-1]], device=device)])
+    pair_angle = joined([live.angle for live in lives])
+    pair_cell = joined([live.cell.to(cell_dtype) + g * num_cells if g else live.cell.to(cell_dtype)
+                        for g, live in enumerate(lives)])
+    num_live = live_pixel.numel()
+    mask = torch.zeros(n_images * image_pixels, dtype=torch.bool, device=device)  # edge points not cleared yet
+    for g, live in enumerate(lives):
+        mask[live.points + g * image_pixels] = True
+    lives.clear()  # the caller hands them over: the joined copies replace them
     live_sorted, live_by_pixel = torch.sort(live_pixel)
 
     def live_cells_of(flat_pixels: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -326,122 +398,126 @@ def _one_image(edge: torch.Tensor, grid: _Grid, threshold: int, min_line_length:
         is_live = torch.nonzero(live_sorted[where] == flat_pixels, as_tuple=True)[0]
         rank = live_by_pixel[where[is_live]]
         first, length = pair_start_t[rank], pair_start_t[rank + 1] - pair_start_t[rank]
-        offsets = torch.cumsum(length, 0) - length
-        within = torch.arange(int(length.sum()), device=device) - torch.repeat_interleave(offsets, length)
-        return (pair_cell[torch.repeat_interleave(first, length) + within].long(),
-                torch.repeat_interleave(is_live, length))
+        votes, source = _ranges(first, length)
+        return pair_cell[votes].long(), is_live[source]
 
-    acc = torch.zeros(num_angle * num_rho, dtype=torch.int32, device=device)
-    lines: list[torch.Tensor] = []
+    acc = torch.zeros(n_images * num_cells, dtype=torch.int32, device=device)
+    lines: list[list[list[int]]] = [[] for _ in range(n_images)]
     full_steps = max(height, width) + 1  # a walk leaves the image within this many steps
     short_steps = max(min_line_length + max_line_gap + 2, _FIRST_STEPS)
-    position, chunk = 0, _FIRST_CHUNK
-    while position < num_live:
-        stop = min(position + chunk, num_live)
-        pixel = live_pixel[position:stop]
+    position, chunk = [0] * n_images, [_FIRST_CHUNK] * n_images
+    while True:
+        active = [g for g in range(n_images) if position[g] < counts[g]]
+        if not active:
+            break
+        # this step's chunk of every active image, one after the other: chunk positions
+        # cstart[i] .. cstart[i] + n[i] - 1 hold image active[i]'s live points
+        starts = [live_base[g] + position[g] for g in active]
+        sizes = [min(chunk[g], counts[g] - position[g]) for g in active]
+        n_points = sum(sizes)
+        size_t = torch.tensor(sizes, device=device)
+        point, image = _ranges(torch.tensor(starts, device=device), size_t)  # live index, active index
+        cstart = torch.cumsum(size_t, 0) - size_t
+        pixel = live_pixel[point]
         valid = mask[pixel]
-        pairs = slice(pair_start[position], pair_start[stop])
-        # the pair's point, within the chunk
-        local = torch.repeat_interleave(torch.arange(stop - position, device=device),
-                                        pair_start_t[position + 1:stop + 1] - pair_start_t[position:stop])
+        # the chunk's votes, and the chunk position of each
+        vote_count = pair_start_t[point + 1] - pair_start_t[point]
+        votes, local = _ranges(pair_start_t[point], vote_count)
         keep = torch.nonzero(valid[local], as_tuple=True)[0]
-        if keep.numel() == 0:
-            position = stop
-            continue
-        local, angle, flat = local[keep], pair_angle[pairs][keep].long(), pair_cell[pairs][keep].long()
-        acc.index_add_(0, flat, torch.ones_like(flat, dtype=torch.int32))  # every vote, for now
-        after = acc.take(flat)
-        hot = torch.nonzero(after >= threshold, as_tuple=True)[0]
-        n_points = stop - position
-        if hot.numel() == 0:  # no point of the chunk reaches the threshold: it is done
-            position = stop
-            chunk = min(2 * chunk, _MAX_CHUNK)
-            continue
-        # A point sees the chunk's earlier votes, not its later ones: in a cell that reaches the
-        # threshold, take off the votes of the pairs after it (pairs are in visiting order).
-        hot_cells, by_cell = torch.sort(flat[hot], stable=True)
-        n_hot = hot.numel()
-        index = torch.arange(n_hot, device=device)
-        is_last = torch.ones(n_hot, dtype=torch.bool, device=device)
-        is_last[:-1] = hot_cells[1:] != hot_cells[:-1]
-        group_end = torch.where(is_last, index, torch.full_like(index, n_hot))
-        group_end = torch.flip(torch.cummin(torch.flip(group_end, [0]), 0).values, [0])
-        later = torch.empty_like(index)
-        later[by_cell] = group_end - index
-        value = torch.full_like(flat, threshold - 1)
-        value[hot] = after[hot].long() - later
-        floor = torch.full((n_points,), threshold - 1, dtype=torch.long, device=device)
-        best = floor.scatter_reduce(0, local, value, "amax")
-        events = torch.nonzero(best >= threshold, as_tuple=True)[0]  # chunk positions, in order
-        if events.numel() == 0:
-            position = stop
-            chunk = min(2 * chunk, _MAX_CHUNK)
-            continue
-        # OpenCV keeps the first angle with the most votes (pairs are by angle within a point)
-        is_best = torch.nonzero((value == best[local]) & (value >= threshold), as_tuple=True)[0]
-        first = torch.full((n_points,), flat.numel(), dtype=torch.long, device=device)
-        first.scatter_reduce_(0, local[is_best], is_best, "amin")
-        walk_angle = angle[first[events]]
-        start = pixel[events]
-        # The chunk's speculation holds for its points before the first one that a walk of the
-        # chunk would have changed: a walk that shares a cleared pixel with an earlier walk (it
-        # would have stopped elsewhere), a point cleared by the walk of an earlier point (it would
-        # not have voted), a point that walks on a cell whose votes an earlier accepted line took.
-        # A walk that goes on for min_line_length + max_line_gap + 2 steps is accepted (it has an
-        # end that far): walk that far first, then in full the walks that went on, up to the bound.
-        walks = _walks(mask, height, width, start % width, start // width, -grid.tab_sin[walk_angle],
-                       grid.tab_cos[walk_angle], max_line_gap, min(short_steps, full_steps))
-        bound = _interference_bound(walks, events, pixel, valid)
-        longer = torch.nonzero(walks.unfinished & (events < bound), as_tuple=True)[0]
-        if longer.numel() > 0:
-            full = _walks(mask, height, width, start[longer] % width, start[longer] // width,
-                          -grid.tab_sin[walk_angle[longer]], grid.tab_cos[walk_angle[longer]], max_line_gap,
-                          full_steps)
-            ends = walks.ends.clone()
-            ends[longer] = full.ends
-            short = ~walks.unfinished[walks.walk]
-            walks = _Walks(ends, torch.cat([walks.walk[short], longer[full.walk]]),
-                           torch.cat([walks.pixel[short], full.pixel]), None)
-            bound = min(bound, _interference_bound(walks, events, pixel, valid))
-        extent = (walks.ends[:, 1] - walks.ends[:, 0]).abs().amax(dim=1)
-        accepted = torch.nonzero((extent >= min_line_length) & (events < bound), as_tuple=True)[0]
-        removed = None
-        if accepted.numel() > 0:
-            # the votes the accepted lines take out, and the first event after a line that has a
-            # vote within reach of the threshold in one of those cells
-            on_line = torch.isin(walks.walk, accepted)
-            removed, source = live_cells_of(walks.pixel[on_line])
-            line_of = walks.walk[on_line][source]
-            n_walks = events.numel()
-            key = torch.sort(removed * n_walks + line_of).values
-            by_cell, first_line = key // n_walks, key % n_walks
-            hot_of_event = hot[torch.isin(local[hot], events)]
-            where = torch.searchsorted(by_cell, flat[hot_of_event]).clamp(max=by_cell.numel() - 1)
-            hit = torch.nonzero(by_cell[where] == flat[hot_of_event], as_tuple=True)[0]
-            point = local[hot_of_event[hit]]
-            changed = point[events[first_line[where[hit]]] < point]
-            if changed.numel() > 0:
-                bound = min(bound, int(changed.min()))
-                keep_lines = events[line_of] < bound
-                removed = removed[keep_lines]
-                accepted = accepted[events[accepted] < bound]
-        if bound < n_points:
-            undone = flat[local >= bound]
-            acc.index_add_(0, undone, torch.full_like(undone, -1, dtype=torch.int32))
-            mask[walks.pixel[events[walks.walk] < bound]] = False
-            chunk = min(max(2 * bound, chunk // 2, _MIN_CHUNK), _MAX_CHUNK)
-        else:
-            mask[walks.pixel] = False
-            chunk = min(2 * chunk, _MAX_CHUNK)
-        position += bound
-        if removed is not None and removed.numel() > 0:
-            acc.index_add_(0, removed, torch.full_like(removed, -1, dtype=torch.int32))
-        for line in accepted.tolist():
-            end = walks.ends[line]
-            lines.append(torch.stack([end[0, 0], end[0, 1], end[1, 0], end[1, 1]]))
-    if not lines:
-        return empty
-    return torch.stack(lines).to(torch.int32)
+        bound = cstart + size_t  # per active image: its chunk holds up to here
+        events = None
+        if keep.numel() > 0:
+            local, votes = local[keep], votes[keep]
+            angle, flat = pair_angle[votes].long(), pair_cell[votes].long()
+            acc.index_add_(0, flat, torch.ones_like(flat, dtype=torch.int32))  # every vote, for now
+            after = acc.take(flat)
+            hot = torch.nonzero(after >= threshold, as_tuple=True)[0]
+        if keep.numel() > 0 and hot.numel() > 0:
+            # A point sees the chunk's earlier votes, not its later ones: in a cell that reaches
+            # the threshold, take off the votes of the pairs after it (pairs are in visiting order
+            # within an image, and cells of different images differ).
+            hot_cells, by_cell = torch.sort(flat[hot], stable=True)
+            n_hot = hot.numel()
+            index = torch.arange(n_hot, device=device)
+            is_last = torch.ones(n_hot, dtype=torch.bool, device=device)
+            is_last[:-1] = hot_cells[1:] != hot_cells[:-1]
+            group_end = torch.where(is_last, index, torch.full_like(index, n_hot))
+            group_end = torch.flip(torch.cummin(torch.flip(group_end, [0]), 0).values, [0])
+            later = torch.empty_like(index)
+            later[by_cell] = group_end - index
+            value = torch.full_like(flat, threshold - 1)
+            value[hot] = after[hot].long() - later
+            floor = torch.full((n_points,), threshold - 1, dtype=torch.long, device=device)
+            best = floor.scatter_reduce(0, local, value, "amax")
+            events = torch.nonzero(best >= threshold, as_tuple=True)[0]  # chunk positions, in order
+            if events.numel() == 0:
+                events = None
+        if events is not None:
+            # OpenCV keeps the first angle with the most votes (pairs are by angle within a point)
+            is_best = torch.nonzero((value == best[local]) & (value >= threshold), as_tuple=True)[0]
+            first = torch.full((n_points,), flat.numel(), dtype=torch.long, device=device)
+            first.scatter_reduce_(0, local[is_best], is_best, "amin")
+            walk_angle = angle[first[events]]
+            event_image = image[events]
+            base = torch.tensor(active, device=device)[event_image] * image_pixels
+            start = pixel[events] - base
+            # The chunk's speculation holds, in each image, for its points before the first one
+            # that a walk of the chunk would have changed: a walk that shares a cleared pixel with
+            # an earlier walk (it would have stopped elsewhere), a point cleared by the walk of an
+            # earlier point (it would not have voted), a point that walks on a cell whose votes an
+            # earlier accepted line took. A walk that goes on for min_line_length + max_line_gap + 2
+            # steps is accepted (it has an end that far): walk that far first, then in full the
+            # walks that went on, up to the bound.
+            walks = _walks(mask, height, width, start % width, start // width, base, -grid.tab_sin[walk_angle],
+                           grid.tab_cos[walk_angle], max_line_gap, min(short_steps, full_steps))
+            _interference_bound(walks, events, pixel, valid, image, bound)
+            longer = torch.nonzero(walks.unfinished & (events < bound[event_image]), as_tuple=True)[0]
+            if longer.numel() > 0:
+                walks = _walk_on(walks, longer, lambda which, steps: _walks(
+                    mask, height, width, start[which] % width, start[which] // width, base[which],
+                    -grid.tab_sin[walk_angle[which]], grid.tab_cos[walk_angle[which]], max_line_gap, steps),
+                    min(short_steps, full_steps), full_steps)
+                _interference_bound(walks, events, pixel, valid, image, bound)
+            extent = (walks.ends[:, 1] - walks.ends[:, 0]).abs().amax(dim=1)
+            accepted = torch.nonzero((extent >= min_line_length) & (events < bound[event_image]), as_tuple=True)[0]
+            removed = None
+            if accepted.numel() > 0:
+                # the votes the accepted lines take out, and the first event after a line that
+                # has a vote within reach of the threshold in one of those cells
+                on_line = torch.isin(walks.walk, accepted)
+                removed, source = live_cells_of(walks.pixel[on_line])
+                line_of = walks.walk[on_line][source]
+                n_walks = events.numel()
+                key = torch.sort(removed * n_walks + line_of).values
+                by_cell, first_line = key // n_walks, key % n_walks
+                hot_of_event = hot[torch.isin(local[hot], events)]
+                where = torch.searchsorted(by_cell, flat[hot_of_event]).clamp(max=by_cell.numel() - 1)
+                hit = torch.nonzero(by_cell[where] == flat[hot_of_event], as_tuple=True)[0]
+                point_hit = local[hot_of_event[hit]]
+                _lower_bound(bound, image, point_hit[events[first_line[where[hit]]] < point_hit])
+                removed = removed[events[line_of] < bound[event_image[line_of]]]
+                accepted = accepted[events[accepted] < bound[event_image[accepted]]]
+            # commit each image's chunk up to its bound: take back the votes after it, clear the
+            # pixels of the walks before it
+            undone = flat[local >= bound[image[local]]]
+            if undone.numel() > 0:
+                acc.index_add_(0, undone, torch.full_like(undone, -1, dtype=torch.int32))
+            mask[walks.pixel[events[walks.walk] < bound[event_image[walks.walk]]]] = False
+            if removed is not None and removed.numel() > 0:
+                acc.index_add_(0, removed, torch.full_like(removed, -1, dtype=torch.int32))
+            if accepted.numel() > 0:
+                found = torch.cat([event_image[accepted, None], walks.ends[accepted].reshape(-1, 4)], dim=1)
+                for i, x1, y1, x2, y2 in found.tolist():
+                    lines[active[i]].append([x1, y1, x2, y2])
+        done = (bound - cstart).tolist()
+        for i, g in enumerate(active):
+            # chunks grow while they hold and shrink when they do not
+            if done[i] < sizes[i]:
+                chunk[g] = min(max(2 * done[i], chunk[g] // 2, _MIN_CHUNK), _MAX_CHUNK)
+            else:
+                chunk[g] = min(2 * chunk[g], _MAX_CHUNK)
+            position[g] += done[i]
+    return [torch.tensor(found, dtype=torch.int32, device=device).reshape(-1, 4) for found in lines]
 
 
 def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math.pi / 180,
@@ -486,15 +562,25 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         walk cleared, a voting point cleared by an earlier walk, or a walking point with a vote
         in a cell whose votes an earlier accepted line took out. The chunk is committed up to
         there, and processing goes on from that point. Chunks grow while they hold and shrink
-        when they do not.
+        when they do not. A walk is computed as offsets from its point (OpenCV's fixed-point
+        steps do not depend on where they start), 4 times further each round while it goes on.
+
+        The images of a batch are replayed together, in lockstep: each goes through its own
+        chunks, but one step of the loop serves all of them (their pixels, cells and points
+        offset into shared flat tensors), so the loop's many small tensor operations are paid
+        once per step rather than once per image. Images join a group while its votes stay
+        within ``_PAIRS_PER_GROUP`` (a dense map is replayed alone).
 
         Cost, measured on the twin's 4000 x 3000 edge maps with the paper's parameters (2 CPU
-        threads, median of 9; ``cv2.HoughLinesP`` in brackets): 4.3 k edge points and 7 segments
+        threads; ``cv2.HoughLinesP`` in brackets): RtoR, 4.3 k edge points and 7 segments
         57 ms, 13.7 k points and 11 segments 78 ms (10-17 ms), 36.7 k points and 9 segments
-        124 ms (29 ms), 50 k points and 85 segments 267 ms (42 ms); FFT high-pass maps of a
-        cluttered view, 130-200 k points of which most start a walk, several seconds (0.2 s).
-        It is sequential where OpenCV is: about one chunk per accepted segment, and more where
-        rejected walks touch each other. The pruning votes are counted angle by angle over
+        124 ms (29 ms), one image at a time; LtoR, 31-50 k points and 29-85 segments, about
+        200 ms per image one at a time and 150-200 ms in batches of 4 (20-30 ms;
+        ``python bench/hough_lines_p.py``); FFT high-pass maps of a cluttered view, 130-200 k
+        points of which most start a walk, several seconds (0.2 s). It is sequential where
+        OpenCV is: one step of the loop at least per accepted segment and per pair of walks of
+        a chunk that cross (on LtoR maps 90 % of the cuts, 100-190 steps per image), each step
+        about a hundred small tensor operations. The pruning votes are counted angle by angle over
         row-major points (each angle's accumulator row stays in cache), in one compiled pass on
         large CPU maps, and voted again in visiting order only for the angles with a cell at the
         threshold. The visiting order takes 8 ms for 36.7 k points, 0.4 s for a million (twice as
@@ -517,8 +603,28 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
     _, _, height, width = edges.shape
     grid = _grid(height, width, rho, theta, edges.device)
+    found = [torch.zeros(0, 4, dtype=torch.int32, device=edges.device) for _ in range(edges.shape[0])]
+    group: list[tuple[int, _Live]] = []
+
+    def replay() -> None:
+        if group:
+            images, lives = [b for b, _ in group], [live for _, live in group]
+            group.clear()
+            lines = _replay(lives, height, width, grid, threshold, min_line_length, max_line_gap)
+            for b, segments in zip(images, lines):
+                found[b] = segments
+
     with torch.no_grad():
-        return [_one_image(image[0], grid, threshold, min_line_length, max_line_gap) for image in edges]
+        # images are replayed together, as many as keep the group's votes within a budget
+        for b, image in enumerate(edges):
+            live = _live_points(image[0], grid, threshold)
+            if live is None:
+                continue
+            if group and sum(g.cell.numel() for _, g in group) + live.cell.numel() > _PAIRS_PER_GROUP:
+                replay()
+            group.append((b, live))
+        replay()
+    return found
 
 
 class HoughLinesProbabilistic(nn.Module):
