@@ -136,6 +136,15 @@ class PlumbParams:
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
             wires it found reached 19.7 or more.
+        line_amplitude_min: and the second look's line must answer with a mean thin-ridge
+            response of at least this many grey levels (of the 16-row block means) along it. Its
+            z is counted in the frame's own noise, so on a clean wall any coherent trace stands
+            out however faint: JPEG's 8 x 8 blocks leave columns whose sums line up over the whole
+            height where the rectified lines follow the raw columns (near the image centre), and
+            a sharp step leaves ringing beside it. Measured: those traces answer with 0.05-0.13
+            on flat walls and 0.12-0.24 beside steps (one flat JPEG wall in 24 reported as a wire
+            at z 14.1 with 0.048); the faintest wires the second look found were 0.367 (twin, 216
+            of them) and 0.319 (photographed walls, seed 2, 49).
     """
 
     block_rows: int = 16
@@ -160,10 +169,14 @@ class PlumbParams:
     line_top_share: float = 0.7
     line_sign_changes: int = 0
     line_changed_z_min: float = 18.0
+    line_amplitude_min: float = 0.2
 
     def __post_init__(self) -> None:
         if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
             raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
+        if (isinstance(self.line_amplitude_min, bool) or not isinstance(self.line_amplitude_min, (int, float))
+                or not math.isfinite(self.line_amplitude_min) or self.line_amplitude_min < 0):
+            raise ValueError(f"line_amplitude_min must be a finite number >= 0, got {self.line_amplitude_min!r}")
 
 
 @lru_cache(maxsize=16)
@@ -569,7 +582,8 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     with a larger sum does not hide a wire elsewhere; where no line does, the strongest line
     (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
     along the height; ``sign_changed`` says whether the line taken changes its sign once down the
-    height (see :class:`PlumbParams`, ``line_sign_changes``).
+    height (see :class:`PlumbParams`, ``line_sign_changes``); ``amplitude`` is the line's mean
+    response along it in grey levels of the block means (see ``line_amplitude_min``).
 
     :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
     :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
@@ -593,6 +607,34 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     if camera is not None:
         camera = camera.for_image(width, height)
     return _line_sum_look(means if means.is_floating_point() else means.float(), height, camera, params, block)
+
+
+#: The second look measures a line against at least this many lines with some response.
+_MIN_PROFILE_LINES = 32
+
+
+def _line_profile_scale(strength: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Median and robust spread (1.4826 MAD) of each row of line strengths ``(N, W)``, over the
+    lines with any response at all.
+
+    A line through a stretch of the frame that is exactly flat (clipped to black or white, or
+    featureless) sums to exactly 0 and says nothing about the noise of a line's sum: where such
+    lines are over half the frame, a median over all of them is 0 with no spread, and any line
+    elsewhere, noise included, would stand out without bound. Rows with fewer than
+    ``_MIN_PROFILE_LINES`` such lines get an infinite spread (no line stands out).
+    """
+    informative = strength != 0
+    values = torch.where(informative, strength, torch.full_like(strength, float("nan")))
+    if bool(informative.all()):
+        median = _row_median(strength)
+        spread = 1.4826 * _row_median((strength - median[:, None]).abs())
+    else:
+        median = values.nanmedian(dim=1).values
+        spread = 1.4826 * (values - median[:, None]).abs().nanmedian(dim=1).values
+    enough = informative.sum(dim=1) >= _MIN_PROFILE_LINES
+    median = torch.where(enough, median, torch.zeros_like(median))
+    spread = torch.where(enough, spread.clamp_min(1e-6), torch.full_like(spread, math.inf))
+    return median, spread
 
 
 def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
@@ -629,9 +671,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # its own profile over the frame; a line takes the likelier.
     strength, tilt_of = scores.detach().max(dim=2)  # (changes, B, W)
     edge = max(params.guard, isolation) + 2
-    inner = strength[..., edge:width - edge].flatten(0, 1)
-    median = _row_median(inner)
-    spread = 1.4826 * _row_median((inner - median[:, None]).abs()).clamp_min(1e-6)
+    median, spread = _line_profile_scale(strength[..., edge:width - edge].flatten(0, 1))
     z_of = (strength - median.view(changes, batch, 1)) / spread.view(changes, batch, 1)
     z_all, changed = z_of.max(dim=0)  # (B, W)
     best_tilt = tilt_of.gather(0, changed[None])[0]
@@ -667,7 +707,10 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # A line with its sign changed is one of several tried per x0, so noise reaches higher on it:
     # it has its own bar, and the line taken is the one that clears its bar by most.
     bar = torch.where(changed.bool(), params.line_changed_z_min, params.line_z_min).to(z_all.dtype)
-    margin = torch.where(along_all & peak, z_all - bar, torch.full_like(z_all, -math.inf))
+    # each line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
+    amplitude_all = strength.gather(0, changed[None])[0] * noise[:, None] / rectified.shape[1]
+    visible = amplitude_all >= params.line_amplitude_min
+    margin = torch.where(along_all & peak & visible, z_all - bar, torch.full_like(z_all, -math.inf))
     along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
     best_margin, x0 = torch.where(along[:, None], margin, z_all).max(dim=1)
@@ -685,8 +728,9 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
     sign_changed = changed.gather(1, x0[:, None])[:, 0].bool()
     found = (best_margin >= 0) & along & torch.isfinite(x)
+    amplitude = amplitude_all.gather(1, x0[:, None])[:, 0]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
-            "sign_changed": sign_changed}
+            "sign_changed": sign_changed, "amplitude": amplitude}
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
