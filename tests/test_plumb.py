@@ -527,28 +527,6 @@ def test_a_frame_mostly_clipped_to_black_measures_lines_against_the_rest(seed):
     assert bool(faint["found"][0]) and abs(float(faint["x"][0]) - 200.3) < 0.3
     lit = plumb_line_from_blocks(row_blocks(_clipped_scene(seed, wire_x=600.3, amplitude=40.0)), height=600)
     assert bool(lit["found"][0]) and abs(float(lit["x"][0]) - 600.3) < 0.5
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_coherent_trace_far_below_a_grey_level_is_not_a_wire(seed):
-    """On a clean frame the second look's z counts any trace that lines up over the height (JPEG
-    blocks near the image centre, ringing beside a step): a trace of 0.2 grey levels x pixels in
-    noise of 0.1 stands 33-40 robust deviations above the frame's noise, but answers with 0.08
-    grey levels."""
-    rng = np.random.default_rng(seed)
-    columns = np.arange(800)
-    line = np.exp(-0.5 * ((columns - 400.3) / 0.6) ** 2)
-    image = torch.from_numpy(100 + rng.normal(0, 0.1, (600, 800)) + 0.2 * line / line.sum()).float()[None, None]
-    blocks = row_blocks(image)
-    anything = line_sum_look(blocks, height=600, params=PlumbParams(line_amplitude_min=0))
-    assert bool(anything["found"][0]) and abs(float(anything["x"][0]) - 400.3) < 0.5
-    assert float(anything["z"][0]) > 20 and float(anything["amplitude"][0]) < PlumbParams().line_amplitude_min
-    look = line_sum_look(blocks, height=600)
-    assert not bool(look["found"][0])
-    assert not bool(plumb_line_from_blocks(blocks, height=600)["found"][0])
-
-
-@pytest.mark.parametrize("bad", [-0.1, float("nan"), True, "0.2"])
-def test_line_amplitude_min_must_be_a_number_at_least_zero(bad):
-    with pytest.raises(ValueError, match="line_amplitude_min must be"):
-        PlumbParams(line_amplitude_min=bad)
+    lit_look = line_sum_look(row_blocks(_clipped_scene(seed, wire_x=600.3, amplitude=40.0)), height=600)
+    # its mean response along the line, in grey levels: a lit wire's several, the noise's best line's a fraction
+    assert float(lit_look["amplitude"][0]) > 5 and 0 < float(look["amplitude"][0]) < 0.5

@@ -136,15 +136,6 @@ class PlumbParams:
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
             wires it found reached 19.7 or more.
-        line_amplitude_min: and the second look's line must answer with a mean thin-ridge
-            response of at least this many grey levels (of the 16-row block means) along it. Its
-            z is counted in the frame's own noise, so on a clean wall any coherent trace stands
-            out however faint: JPEG's 8 x 8 blocks leave columns whose sums line up over the whole
-            height where the rectified lines follow the raw columns (near the image centre), and
-            a sharp step leaves ringing beside it. Measured: those traces answer with 0.05-0.13
-            on flat walls and 0.12-0.24 beside steps (one flat JPEG wall in 24 reported as a wire
-            at z 14.1 with 0.048); the faintest wires the second look found were 0.367 (twin, 216
-            of them) and 0.319 (photographed walls, seed 2, 49).
     """
 
     block_rows: int = 16
@@ -169,14 +160,10 @@ class PlumbParams:
     line_top_share: float = 0.7
     line_sign_changes: int = 0
     line_changed_z_min: float = 18.0
-    line_amplitude_min: float = 0.2
 
     def __post_init__(self) -> None:
         if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
             raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
-        if (isinstance(self.line_amplitude_min, bool) or not isinstance(self.line_amplitude_min, (int, float))
-                or not math.isfinite(self.line_amplitude_min) or self.line_amplitude_min < 0):
-            raise ValueError(f"line_amplitude_min must be a finite number >= 0, got {self.line_amplitude_min!r}")
 
 
 @lru_cache(maxsize=16)
@@ -583,7 +570,7 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
     along the height; ``sign_changed`` says whether the line taken changes its sign once down the
     height (see :class:`PlumbParams`, ``line_sign_changes``); ``amplitude`` is the line's mean
-    response along it in grey levels of the block means (see ``line_amplitude_min``).
+    response along it, in grey levels of the block means.
 
     :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
     :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
@@ -707,10 +694,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # A line with its sign changed is one of several tried per x0, so noise reaches higher on it:
     # it has its own bar, and the line taken is the one that clears its bar by most.
     bar = torch.where(changed.bool(), params.line_changed_z_min, params.line_z_min).to(z_all.dtype)
-    # each line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
-    amplitude_all = strength.gather(0, changed[None])[0] * noise[:, None] / rectified.shape[1]
-    visible = amplitude_all >= params.line_amplitude_min
-    margin = torch.where(along_all & peak & visible, z_all - bar, torch.full_like(z_all, -math.inf))
+    margin = torch.where(along_all & peak, z_all - bar, torch.full_like(z_all, -math.inf))
     along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
     best_margin, x0 = torch.where(along[:, None], margin, z_all).max(dim=1)
@@ -728,7 +712,8 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
     sign_changed = changed.gather(1, x0[:, None])[:, 0].bool()
     found = (best_margin >= 0) & along & torch.isfinite(x)
-    amplitude = amplitude_all.gather(1, x0[:, None])[:, 0]
+    # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
+    amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / rectified.shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
             "sign_changed": sign_changed, "amplitude": amplitude}
 
