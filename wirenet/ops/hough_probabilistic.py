@@ -193,7 +193,7 @@ def _walks(mask: torch.Tensor, height: int, width: int, x: torch.Tensor, y: torc
     stop = ~inside | (t - last_edge > max_line_gap)
     stopped = stop.any(dim=-1)
     stop_at = torch.where(stopped, stop.to(torch.int8).argmax(dim=-1), steps - 1)
-    end_t = last_edge.gather(-1, stop_at[..., None].to(last_edge.dtype).long())  # (E, 2, 1)
+    end_t = last_edge.gather(-1, stop_at[..., None])  # (E, 2, 1)
     at_end = end_t.clamp(min=0).long()
     ends = torch.cat([px.gather(-1, at_end), py.gather(-1, at_end)], dim=-1).long()  # (E, 2, 2)
     cleared = edge & (t <= end_t)
@@ -574,8 +574,8 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         Cost, measured on the twin's 4000 x 3000 edge maps with the paper's parameters (2 CPU
         threads; ``cv2.HoughLinesP`` in brackets): RtoR, 4.3 k edge points and 7 segments
         57 ms, 13.7 k points and 11 segments 78 ms (10-17 ms), 36.7 k points and 9 segments
-        124 ms (29 ms), one image at a time; LtoR, 31-50 k points and 29-85 segments, about
-        200 ms per image one at a time and 150-200 ms in batches of 4 (20-30 ms;
+        124 ms (29 ms), one image at a time; LtoR (GCH and GECH), 25-50 k points and 29-85
+        segments, 200-245 ms per image one at a time and 150-205 ms in batches of 4 (20-36 ms;
         ``python bench/hough_lines_p.py``); FFT high-pass maps of a cluttered view, 130-200 k
         points of which most start a walk, several seconds (0.2 s). It is sequential where
         OpenCV is: one step of the loop at least per accepted segment and per pair of walks of
