@@ -59,6 +59,20 @@ def test_one_quiet_side_keeps_a_line_beside_a_rope_border_and_not_a_gap():
     assert float(_both(_row(gap), isolation=8, isolated_sides=1).max()) == 0.0
 
 
+def test_a_halo_beside_a_step_is_not_a_line_and_a_wire_beside_it_is():
+    # ringing: a ripple of 2 levels 5 px right of a sharp 100-level step, as JPEG leaves it
+    ringing = [20.0] * 8 + [120.0] * 5 + [122.0] + [120.0] * 9
+    assert float(_both(_row(ringing), isolation=8, isolated_sides=1).max()) == pytest.approx(2.0)
+    assert float(_both(_row(ringing), isolation=8, isolated_sides=1, halo=0.05).max()) == 0.0
+    # a wire of 25 levels at the same place still answers, less the halo's share of the step
+    wire = [20.0] * 8 + [120.0] * 5 + [145.0] + [120.0] * 9
+    assert float(_both(_row(wire), isolation=8, isolated_sides=1, halo=0.05).max()) == pytest.approx(20.0)
+    # with both sides asked to be quiet, the halo adds nothing
+    gap = [100.0] * 4 + [20.0] * 6 + [90.0] + [20.0] * 6 + [100.0] * 4
+    np.testing.assert_array_equal(_both(_row(gap), isolation=8, halo=0.5).numpy(),
+                                  _both(_row(gap), isolation=8).numpy())
+
+
 def test_gradient_and_batch_invariance():
     torch.manual_seed(0)
     image = torch.rand(3, 1, 5, 30, dtype=torch.float64, requires_grad=True)
@@ -76,12 +90,14 @@ def test_bad_input():
         thin_ridge(torch.zeros(1, 1, 4, 4), guard=1)
     with pytest.raises(ValueError, match="isolated_sides"):
         thin_ridge(torch.zeros(1, 1, 4, 4), isolated_sides=0)
+    with pytest.raises(ValueError, match="halo"):
+        thin_ridge(torch.zeros(1, 1, 4, 4), halo=1.5)
     with pytest.raises(ValueError, match="shape"):
         thin_ridge(torch.zeros(4, 4))
 
 
 def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance: float,
-                          isolated_sides: int = 2) -> np.ndarray:
+                          isolated_sides: int = 2, halo: float = 0.0) -> np.ndarray:
     """The docstring's formula, one pixel at a time."""
     width, g = row.size, guard
     reach = max(g, isolation)
@@ -91,7 +107,8 @@ def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance
         flanks = max(abs(row[x - g] - row[x + g]), abs(row[x - g + 1] - row[x - g]), abs(row[x + g - 1] - row[x + g]))
         right = max([abs(row[x + k] - row[x + k - 1]) for k in range(g + 1, reach + 1)], default=0.0)
         left = max([abs(row[x - k] - row[x - k + 1]) for k in range(g + 1, reach + 1)], default=0.0)
-        flanks = max(flanks, max(left, right) if isolated_sides == 2 else min(left, right))
+        quiet = max(left, right) if isolated_sides == 2 else max(min(left, right), halo * max(left, right))
+        flanks = max(flanks, quiet)
         out[x] = max(abs(laplace) - max(flanks - tolerance, 0.0), 0.0)
     return out
 
@@ -99,11 +116,11 @@ def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance
 @settings(max_examples=examples(25))
 @given(width=st.integers(1, 40), guard=st.integers(2, 5), isolation=st.integers(0, 10),
        isolated_sides=st.sampled_from([1, 2]), tolerance=st.sampled_from([0.0, 0.5, 3.0]),
-       seed=st.integers(0, 2**16))
-def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, isolated_sides, tolerance, seed):
+       halo=st.sampled_from([0.0, 0.1, 0.5]), seed=st.integers(0, 2**16))
+def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, isolated_sides, tolerance, halo, seed):
     rows = np.random.default_rng(seed).integers(0, 256, (3, width)).astype(np.float64)
     out = _both(torch.from_numpy(rows).view(1, 1, 3, width), guard=guard, isolation=isolation,
-                isolated_sides=isolated_sides, tolerance=tolerance)
+                isolated_sides=isolated_sides, halo=halo, tolerance=tolerance)
     for r in range(3):
-        np.testing.assert_array_equal(out[0, 0, r].numpy(),
-                                      _reference_thin_ridge(rows[r], guard, isolation, tolerance, isolated_sides))
+        np.testing.assert_array_equal(out[0, 0, r].numpy(), _reference_thin_ridge(
+            rows[r], guard, isolation, tolerance, isolated_sides, halo))

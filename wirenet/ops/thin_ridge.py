@@ -17,7 +17,7 @@ __all__ = ["thin_ridge", "ThinRidge"]
 
 
 def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2,
-               tolerance: float | torch.Tensor = 0.0, signed: bool = False) -> torch.Tensor:
+               halo: float = 0.0, tolerance: float | torch.Tensor = 0.0, signed: bool = False) -> torch.Tensor:
     r"""Thin-line response along x (for near-vertical lines) of each image.
 
     .. math::
@@ -32,6 +32,8 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
     not pass for a free-hanging wire. With ``isolated_sides=1``, ``q`` is the smaller of the two
     sides' largest steps: one quiet side is enough, so a wire passing a few pixels from one rope's
     border still answers, while a gap between two ropes (steps on both sides) still does not.
+    Then ``q`` is at least ``halo`` times the larger side's step as well: the ripple that JPEG or
+    a camera's sharpening leaves a few pixels beside a sharp step is a few per cent of it.
     A step edge makes the flanks differ by its
     height; a line wider than about ``2 guard - 3`` pixels makes a flank non-flat or ``L`` zero;
     smooth shading makes ``L`` near zero. The two neighbours of a line answer with half its
@@ -42,6 +44,8 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
         guard: distance of the flanks in pixels (>= 2).
         isolation: how far out (pixels) the surroundings must be free of steps larger than the ridge.
         isolated_sides: on how many sides (2: both, 1: at least one) the surroundings must be.
+        halo: with one quiet side, the share of the loud side's largest step that the ridge
+            must also exceed (0: none).
         tolerance: flank differences and steps up to this size are taken for noise and not held
             against the ridge: a number, or one per image as a ``(B,)`` tensor. Without it, the
             largest of a dozen noisy differences would swallow a faint ridge in a noisy image.
@@ -65,6 +69,8 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
         raise ValueError(f"guard must be an integer >= 2, got {guard}")
     if isolated_sides not in (1, 2) or isinstance(isolated_sides, bool):
         raise ValueError(f"isolated_sides must be 1 or 2, got {isolated_sides!r}")
+    if not 0 <= halo <= 1:
+        raise ValueError(f"halo must be a share between 0 and 1, got {halo}")
     width = image.shape[-1]
     out = torch.zeros_like(image)
     g = guard
@@ -92,7 +98,12 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
         surround = torch.nn.functional.max_pool1d(steps.reshape(-1, 1, width - 1), span, stride=1).view(
             *image.shape[:-1], width - span)
         left, right = surround[..., :n], surround[..., reach + g:reach + g + n]
-        quiet = torch.maximum(left, right) if isolated_sides == 2 else torch.minimum(left, right)
+        if isolated_sides == 2:
+            quiet = torch.maximum(left, right)
+        else:
+            quiet = torch.minimum(left, right)
+            if halo > 0:
+                quiet = torch.maximum(quiet, halo * torch.maximum(left, right))
         flanks = torch.maximum(flanks, quiet)
     tolerance = torch.as_tensor(tolerance, dtype=image.dtype, device=image.device)
     if tolerance.dim() == 1:
@@ -110,12 +121,12 @@ class ThinRidge(nn.Module):
         torch.Size([2, 1, 8, 16])
     """
 
-    def __init__(self, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2, tolerance: float = 0.0,
-                 signed: bool = False) -> None:
+    def __init__(self, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2, halo: float = 0.0,
+                 tolerance: float = 0.0, signed: bool = False) -> None:
         super().__init__()
-        self.guard, self.isolation, self.isolated_sides = guard, isolation, isolated_sides
+        self.guard, self.isolation, self.isolated_sides, self.halo = guard, isolation, isolated_sides, halo
         self.tolerance, self.signed = tolerance, signed
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return thin_ridge(image, guard=self.guard, isolation=self.isolation, isolated_sides=self.isolated_sides,
-                          tolerance=self.tolerance, signed=self.signed)
+                          halo=self.halo, tolerance=self.tolerance, signed=self.signed)
