@@ -62,6 +62,11 @@ def test_subpixel_position_on_a_controlled_line():
     assert max(errors) < 0.1, errors
 
 
+def test_halo_is_checked():
+    with pytest.raises(ValueError, match="halo"):
+        PlumbParams(halo=-0.1)
+
+
 def test_gradient_of_x_reaches_the_image():
     rng = np.random.default_rng(1)
     image = torch.tensor(120 + rng.normal(0, 1, (300, 400)), dtype=torch.float32)
@@ -314,8 +319,20 @@ def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, si
 
     means = torch.rand(1, 1, 4, width, generator=torch.Generator().manual_seed(width)) * 100
     params = PlumbParams()
-    expected = thin_ridge(means, guard=params.guard, isolation=_isolation(width, params), isolated_sides=sides)
+    isolation = _isolation(width, params)
+    expected = thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
+                          halo=params.halo if sides == 1 else 0.0)
     assert torch.equal(_ridge_response(means, params), expected)
+    # the halo is asked where one quiet side is: a ripple of 2 levels 5 px beside a step of 100
+    means = torch.full((1, 1, 4, width), 20.0)
+    means[..., width // 2 - 5:] = 120.0
+    means[..., width // 2] += 2.0
+    expected = thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
+                          halo=params.halo if sides == 1 else 0.0)
+    assert torch.equal(_ridge_response(means, params), expected)
+    without_halo = thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides)
+    assert torch.equal(_ridge_response(means, dataclasses.replace(params, halo=0.0)), without_halo)
+    assert torch.equal(expected, without_halo) == (sides == 2)
 
 
 @pytest.mark.parametrize("seed, view, session", [(143, "RtoL", 2), (137, "LtoL", 4)])

@@ -71,6 +71,16 @@ class PlumbParams:
             where the surround reaches at least 3 px past the guard (images 3000 px wide and
             more); in smaller images such a border lies inside the guard, and one side only lets
             more clutter vote (880 against 890 of 1,298 twin frames at 1000 x 750).
+        halo: with one quiet side, a ridge point must also exceed this share of the largest step
+            on the other side (:func:`~wirenet.ops.thin_ridge.thin_ridge`'s ``halo``). JPEG and
+            in-camera sharpening leave a ripple a few pixels beside a sharp step, a few per cent of
+            it, which lines up over the height as well as the step does. Measured: on the twin's
+            LtoR wires beside ropes (twin-1-256), 99 % of the ridge points that one quiet side
+            lets through exceed 9 % of that step, and 0.1 lost one of those wires; ripple lines
+            taken for wires beside the clean walls' steps (``bench/clean_walls.py``) had medians of
+            4-12 %. 0.05 took those false detections from 6 to 2 of 96 frames (seeds 1 and 2),
+            and found the same wires on twin-1-256 and on photographed walls (README, "The halo
+            beside a step").
         point_snr: a ridge point votes when its response exceeds this many noise units.
         saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
         max_tilt: largest ``|dx/dy|`` of the wire in the undistorted frame (0.035 is 2 degrees
@@ -142,6 +152,7 @@ class PlumbParams:
     guard: int = 3
     isolation: int = 8
     isolated_sides: int = 1
+    halo: float = 0.05
     point_snr: float = 1.5
     saturation_snr: float = 6.0
     max_tilt: float = 0.035
@@ -162,6 +173,8 @@ class PlumbParams:
     line_changed_z_min: float = 18.0
 
     def __post_init__(self) -> None:
+        if not 0 <= self.halo <= 1:
+            raise ValueError(f"halo must be a share between 0 and 1, got {self.halo!r}")
         if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
             raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
 
@@ -252,7 +265,7 @@ def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, 
     # one quiet side only where the surround is 3 px or more: narrower, it adds clutter and no wires
     sides = params.isolated_sides if isolation - params.guard >= 3 else 2
     return thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
-                      tolerance=tolerance, signed=signed)
+                      halo=params.halo if sides == 1 else 0.0, tolerance=tolerance, signed=signed)
 
 
 def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
