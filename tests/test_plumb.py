@@ -12,7 +12,8 @@ from hypothesis import strategies as st
 from wirenet import paper
 from wirenet.plumb import (PlumbLineDetector, PlumbParams, _split_scores, detect_plumb, line_sum_look, plumb_line,
                            plumb_line_from_blocks, row_blocks)
-from wirenet.synth import render_frame, view_camera
+from wirenet.camera import CameraModel
+from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
 
 SCALE = 0.5
@@ -20,11 +21,15 @@ SCALE = 0.5
 
 @pytest.fixture(scope="module")
 def frames():
-    """One frame per view of session 1, with its wire and without, at a small scale."""
+    """One frame per view of session 1, with its wire and without, at a small scale.
+
+    Frame 41, not 40: at half scale frame 40's LtoR wire shows over under a third of the height
+    (42 of its 46 ridge points in one quarter), which is what the rope-gap rule
+    (``support_quarter_share``) rejects; the parabola estimator let it pass with 5 noise points."""
     out = []
     for view in paper.VIEWS:
-        with_wire, truth = render_frame(view, 1, 40, scale=SCALE, seed=3)
-        without, _ = render_frame(view, 1, 40, scale=SCALE, seed=3, with_wire=False)
+        with_wire, truth = render_frame(view, 1, 41, scale=SCALE, seed=3)
+        without, _ = render_frame(view, 1, 41, scale=SCALE, seed=3, with_wire=False)
         out.append((view, with_wire, without, truth))
     return out
 
@@ -62,7 +67,30 @@ def test_subpixel_position_on_a_controlled_line():
     assert max(errors) < 0.1, errors
 
 
-def test_halo_is_checked():
+@pytest.mark.parametrize("subpixel, bound", [("gaussian", (0.0, 0.04)), ("parabola", (0.12, 0.2))])
+def test_a_wire_plumb_in_the_raw_image_is_not_pulled_to_pixel_centres(subpixel, bound):
+    """The twin's wire (0.46 px, lens blur 0.5 px, area-integrated) drawn straight down the raw
+    image at eight sub-pixel phases: every row puts it at the same phase, so a per-point bias does
+    not average out. The Gaussian estimator stays within 0.04 px; the parabola through the
+    Laplacian is 0.12-0.2 px off at its worst (which shows the test sees the bias)."""
+    height, width = 600, 800
+    pinhole = CameraModel(fx=width, fy=width, cx=(width - 1) / 2, cy=(height - 1) / 2, width=width, height=height)
+    rng = np.random.default_rng(0)
+    params = PlumbParams(subpixel=subpixel)
+    errors = []
+    for phase in np.arange(8) / 8:
+        x = width / 2 + 0.3 + phase
+        image = add_wire(np.full((height, width), 100, np.float32), pinhole, x, contrast=30.0)
+        image = image + rng.normal(0, 1.0, image.shape).astype(np.float32)
+        out = plumb_line(torch.from_numpy(image)[None, None], None, params=params)
+        assert bool(out["found"][0]), phase
+        errors.append(abs(float(out["x"][0]) - x))
+    assert bound[0] <= max(errors) <= bound[1], errors
+
+
+def test_subpixel_and_halo_are_checked():
+    with pytest.raises(ValueError, match="subpixel"):
+        PlumbParams(subpixel="centroid")
     with pytest.raises(ValueError, match="halo"):
         PlumbParams(halo=-0.1)
 

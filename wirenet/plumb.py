@@ -15,8 +15,11 @@ What the paper's methods could not use, and this detector does:
 - **No remapping.** Ridge points are found in the raw (distorted) frame and only their
   coordinates are undistorted, with the camera's exact inverse model: the wire is straight there,
   and the image itself is never resampled (no interpolation blur of a sub-pixel line, and much less work).
-- **Sub-pixel position.** Each ridge point is placed by a parabola through its second
-  differences, and the line is refined by weighted least squares over the points near it.
+- **Sub-pixel position.** Each ridge point is placed by a Gaussian through its three values
+  less the wall behind them (a parabola through their logarithms), which a lens-blurred
+  half-pixel wire is close to, so a wire plumb in the raw image, every row at the same
+  sub-pixel phase, is not pulled toward pixel centres; the line is refined by weighted least
+  squares over the points near it.
 - **A second look at the whole line.** Where the votes find nothing, the signed thin-ridge
   response (now forgiving flank differences at the noise level) is rectified and summed along
   every candidate line over the whole height, a two-stage Radon transform: no threshold per point,
@@ -146,6 +149,11 @@ class PlumbParams:
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
             wires it found reached 19.7 or more.
+        subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
+            a parabola through the logarithms of its three background-subtracted values (see
+            :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
+            releases before; up to 0.2 px off for a wire plumb in the raw image, where every row
+            puts it at the same sub-pixel phase). On twin-1-256, median error 0.012 -> 0.007 px.
     """
 
     block_rows: int = 16
@@ -171,10 +179,13 @@ class PlumbParams:
     line_top_share: float = 0.7
     line_sign_changes: int = 0
     line_changed_z_min: float = 18.0
+    subpixel: str = "gaussian"
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
             raise ValueError(f"halo must be a share between 0 and 1, got {self.halo!r}")
+        if self.subpixel not in ("gaussian", "parabola"):
+            raise ValueError(f"subpixel must be 'gaussian' or 'parabola', got {self.subpixel!r}")
         if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
             raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
 
@@ -342,13 +353,14 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     keep = (response > left) & (response >= right) & (response > params.point_snr * noise[:, None, None])
     b, row, col = torch.nonzero(keep, as_tuple=True)
 
-    # sub-pixel x of each point: parabola through L times the polarity of the centre
+    # sub-pixel x of each point, in the polarity of its centre
     sign = torch.sign(laplace[b, row, col])
-    lm = laplace[b, row, (col - 1).clamp_min(0)] * sign
-    lc = laplace[b, row, col] * sign
-    lp = laplace[b, row, (col + 1).clamp_max(width - 1)] * sign
-    curvature = lm - 2 * lc + lp
-    delta = torch.where(curvature < 0, 0.5 * (lm - lp) / curvature.clamp_max(-1e-6), torch.zeros_like(lc))
+    if params.subpixel == "gaussian":
+        delta = _gaussian_offset(y[:, 0], b, row, col, sign, params.guard)
+    else:  # a parabola through L
+        lm, lc, lp = (laplace[b, row, (col + k).clamp(0, width - 1)] * sign for k in (-1, 0, 1))
+        curvature = lm - 2 * lc + lp
+        delta = torch.where(curvature < 0, 0.5 * (lm - lp) / curvature.clamp_max(-1e-6), torch.zeros_like(lc))
     delta = delta.clamp(-0.5, 0.5)
     weight = torch.tanh(response[b, row, col] / (params.saturation_snr * noise[b]))
 
@@ -729,6 +741,45 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / rectified.shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
             "sign_changed": sign_changed, "amplitude": amplitude}
+
+
+def _gaussian_offset(y: torch.Tensor, b: torch.Tensor, row: torch.Tensor, col: torch.Tensor, sign: torch.Tensor,
+                     guard: int) -> torch.Tensor:
+    """Sub-pixel offset of each ridge point ``(b, row, col)`` of ``y`` ``(B, Hb, W)`` from its column.
+
+    The vertex of the parabola through the logarithms of the three values around the point, each
+    less the background (the straight line through the two flanks ``guard`` pixels away) and
+    times the point's polarity ``sign``: exact for a Gaussian profile on a sloped wall, which a
+    thin wire blurred by the lens and the pixel is close to. Where one of the three is not above
+    the background (noise, a faint wire), the parabola through the values themselves.
+
+    Notes:
+        The three-point parabola through the discrete Laplacian, used before, pulls a 0.46 px
+        wire blurred by a 0.5 px PSF toward pixel centres by up to 0.16 px (in 1-D, without
+        noise); the Gaussian three-point estimator by under 0.03 px. The bias matters where
+        every row puts the wire at the same phase: a wire that is plumb in the raw image.
+
+    References:
+        Fisher, R. B. and Naidu, D. K., "A comparison of algorithms for subpixel peak detection",
+        in Image Technology, Springer, 1996.
+    """
+    width = y.shape[-1]
+
+    def at(k: int) -> torch.Tensor:
+        return y[b, row, (col + k).clamp(0, width - 1)]
+
+    left, right = at(-guard), at(guard)
+    slope = (right - left) / (2 * guard)
+    middle = 0.5 * (left + right)
+    vm, vc, vp = ((at(k) - (middle + k * slope)) * sign for k in (-1, 0, 1))
+    positive = (vm > 0) & (vc > 0) & (vp > 0)
+    gm, gc, gp = (torch.log(v.clamp_min(1e-12)) for v in (vm, vc, vp))
+    log_curvature = gm - 2 * gc + gp
+    curvature = vm - 2 * vc + vp
+    gauss = 0.5 * (gm - gp) / log_curvature.clamp_max(-1e-6)
+    parabola = 0.5 * (vm - vp) / curvature.clamp_max(-1e-6)
+    return torch.where(positive & (log_curvature < 0), gauss,
+                       torch.where(curvature < 0, parabola, torch.zeros_like(vc)))
 
 
 def _refine(u: torch.Tensor, dv: torch.Tensor, w: torch.Tensor, row: torch.Tensor, x0: torch.Tensor,
