@@ -221,6 +221,23 @@ def test_batch_equals_images_alone_and_is_deterministic():
     assert len(together[0]) == 0
 
 
+def test_cells_computed_per_pass_equal_the_cached_ones(monkeypatch):
+    """The pixels' cells are kept for all passes when they fit, else computed per chunk and pass:
+    the same segments either way (a photograph's edges, full range and a band)."""
+    import wirenet.ops.segments as segments
+
+    edges = np.stack([cv2.Canny(skimage.data.camera()[:300, :380], 50, 150), cv2.Canny(skimage.data.coins()[:300, :380], 50, 150)])
+    options = [dict(threshold=40, min_line_length=20, max_line_gap=3),
+               dict(threshold=20, min_line_length=15, max_line_gap=2, thetas=vertical_band(20.0))]
+    cached = [_segments_both(edges, **o) for o in options]
+    monkeypatch.setattr(segments, "_CACHED_PAIRS", 0)
+    monkeypatch.setattr(segments, "_PAIRS_PER_CHUNK", 1 << 12)
+    for o, expected in zip(options, cached):
+        for a, b in zip(_segments_both(edges, **o), expected):
+            np.testing.assert_array_equal(a, b)
+    assert sum(len(s) for s in cached[0]) > 20
+
+
 @pytest.mark.parametrize("device", DEVICES)
 def test_vertical_band_keeps_the_vertical_lines(device):
     edges = np.zeros((1, 120, 100), np.uint8)

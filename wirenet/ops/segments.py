@@ -36,6 +36,8 @@ __all__ = ["hough_segments", "vertical_band", "HoughSegments"]
 
 #: (edge pixel, angle) pairs evaluated at a time: bounds the temporaries on 12-Mpx batches.
 _PAIRS_PER_CHUNK = 1 << 22
+#: (pixel, angle) cells kept for all the passes at most (4 bytes each): above, computed per pass.
+_CACHED_PAIRS = 1 << 25
 _NO_RANK = torch.iinfo(torch.int32).max
 
 
@@ -79,9 +81,12 @@ class _Pixels:
         self.grid = grid
         self.num_theta = grid.thetas.numel()
         self.chunk = max(1, _PAIRS_PER_CHUNK // self.num_theta)
-        # Votes, owners and removals all need the pixels' cells: computed once when they fit in a chunk.
+        num_cells = edges.shape[0] * self.num_theta * grid.num_rho
+        self.cell_dtype = torch.int32 if num_cells <= torch.iinfo(torch.int32).max else torch.long
+        # Votes, owners and removals all need the pixels' cells (each pass over them costs as much
+        # as computing them): computed once, unless they are many (a dense map over many angles).
         self._cells = None
-        if len(self) <= self.chunk:
+        if len(self) * self.num_theta <= _CACHED_PAIRS:
             self._cells = self._cells_of(slice(None))
 
     def __len__(self) -> int:
@@ -106,10 +111,14 @@ class _Pixels:
 
     def _cells_of(self, index: slice | torch.Tensor) -> torch.Tensor:
         grid = self.grid
-        rows = torch.arange(self.num_theta, device=self.x.device)
-        position = self.xf[index, None] * grid.tab_cos[None, :] + self.yf[index, None] * grid.tab_sin[None, :]
-        bins = torch.round(position).long() + grid.rho_offset
-        return (self.image[index, None] * self.num_theta + rows[None, :]) * grid.num_rho + bins
+        rows = torch.arange(self.num_theta, device=self.x.device, dtype=self.cell_dtype)
+        # two rounded products and a rounded sum (no fused multiply-add), as the accumulator votes
+        position = self.xf[index, None] * grid.tab_cos[None, :]
+        position += self.yf[index, None] * grid.tab_sin[None, :]
+        cells = position.round_().to(self.cell_dtype)
+        cells += (self.image[index, None].to(self.cell_dtype) * self.num_theta + rows[None, :]) * grid.num_rho \
+            + grid.rho_offset
+        return cells
 
 
 def _owners(pixels: _Pixels, rank_of_cell: torch.Tensor) -> torch.Tensor:
