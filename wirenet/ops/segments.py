@@ -76,7 +76,9 @@ class _Pixels:
     """The edge pixels of the batch and OpenCV's votes of each (as in :func:`hough_accumulator`)."""
 
     def __init__(self, edges: torch.Tensor, grid: HoughGrid) -> None:
-        self.image, self.y, self.x = torch.nonzero(edges, as_tuple=True)
+        self.image, self.y, self.x = torch.nonzero(edges, as_tuple=True)  # row-major: image by image
+        self.image_starts = torch.searchsorted(
+            self.image, torch.arange(edges.shape[0] + 1, device=edges.device)).tolist()
         self.xf, self.yf = self.x.to(torch.float32), self.y.to(torch.float32)
         self.grid = grid
         self.num_theta = grid.thetas.numel()
@@ -116,8 +118,18 @@ class _Pixels:
         position = self.xf[index, None] * grid.tab_cos[None, :]
         position += self.yf[index, None] * grid.tab_sin[None, :]
         cells = position.round_().to(self.cell_dtype)
-        cells += (self.image[index, None].to(self.cell_dtype) * self.num_theta + rows[None, :]) * grid.num_rho \
-            + grid.rho_offset
+        # each image's rows of the accumulator, added in place image by image (pixels are in image order)
+        base = (rows[None, :] + self.num_theta * torch.arange(len(self.image_starts) - 1, device=rows.device,
+                                                              dtype=self.cell_dtype)[:, None]) * grid.num_rho
+        base += grid.rho_offset
+        if isinstance(index, slice) and index.step is None:
+            first, stop = index.indices(len(self))[:2]
+            for b, (start, end) in enumerate(zip(self.image_starts[:-1], self.image_starts[1:])):
+                low, high = max(start, first) - first, min(end, stop) - first
+                if low < high:
+                    cells[low:high] += base[b]
+        else:
+            cells += base[self.image[index]]
         return cells
 
 
