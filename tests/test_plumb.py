@@ -2,6 +2,7 @@
 
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -291,6 +292,32 @@ def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
     plain_one_sign = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
     assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - 400) < 0.3
     assert abs(float(plain["x"][0]) - float(plain_one_sign["x"][0])) < 1e-3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wire_bright_above_and_dark_below_is_placed_on_the_wire(seed):
+    """+4 grey levels x pixels over the top 60 % of the height, -4 below: one sign all the way down
+    still finds the line, but places it a pixel off (tilted through the dark part's side lobe);
+    the line with one change of sign places it, and the decision stays one sign's."""
+    from wirenet.plumb import _block_size, _line_sum_look
+
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    image[:360, 400] += 4.0
+    image[360:, 400] -= 4.0
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    one_sign = _line_sum_look(blocks, 600, None, PlumbParams(), _block_size(800, PlumbParams()))
+    look = line_sum_look(blocks, height=600)
+    assert bool(one_sign["found"][0]) and abs(float(one_sign["x"][0]) - 400) > 0.8
+    assert bool(look["found"][0]) and abs(float(look["x"][0]) - 400) < 0.1
+    assert float(look["z"][0]) == float(one_sign["z"][0]) and not bool(look["sign_changed"][0])
+    # through the whole detector too (its votes turned off), and a wire of one sign is not moved
+    whole = plumb_line(torch.from_numpy(image).float()[None, None], None, params=PlumbParams(z_min=math.inf))
+    assert bool(whole["found"][0]) and abs(float(whole["x"][0]) - 400) < 0.1
+    image[360:, 400] += 8.0
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    plain = _line_sum_look(blocks, 600, None, PlumbParams(), _block_size(800, PlumbParams()))
+    assert float(line_sum_look(blocks, height=600)["x"][0]) == float(plain["x"][0])
 
 
 def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:

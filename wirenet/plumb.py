@@ -442,7 +442,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         again &= ~bounded  # a windowed look has its own, lower threshold
     line_z = torch.full_like(z, float("nan"))
     if params.line_z_min is not None and bool(again.any()):
-        look = _line_sum_look(y[again], height, camera, params, block)
+        look = _second_look(y[again], height, camera, params, block)
         hit = look["found"]
         index = torch.nonzero(again, as_tuple=True)[0]
         x_mid, tilt, z = x_mid.clone(), tilt.clone(), z.clone()
@@ -454,6 +454,41 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         found[index] = hit
     return {"x": torch.where(found, x_mid, torch.full_like(x_mid, float("nan"))), "tilt": tilt, "z": z,
             "support": support_t, "found": found, "line_z": line_z}
+
+
+def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                 block: int) -> dict[str, torch.Tensor]:
+    """:func:`_line_sum_look`, and where it finds a line with one sign all the way down (the
+    default), that line placed by :func:`_placed_as_turned`."""
+    look = _line_sum_look(y, height, camera, params, block)
+    if params.line_sign_changes == 0 and bool(look["found"].any()):
+        look = _placed_as_turned(look, y, height, camera, params, block)
+    return look
+
+
+def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: int, camera: CameraModel | None,
+                      params: PlumbParams, block: int) -> dict[str, torch.Tensor]:
+    """``look``'s lines (found with one sign all the way down) with the x and tilt of the line whose
+    sign changes once, where that hypothesis finds a line within 2 px that stands out more.
+
+    A specular wire bright at the top and dark lower down still sums to a line with one sign
+    when one part outweighs the other, but the sum is largest on a line tilted through the wire
+    where it is bright and through its side lobe (the other sign, a pixel beside it) where it is
+    dark: 1 px off at the middle row. The hypothesis with one change of sign takes both parts in
+    their own sign. Only the place moves: whether the line is a wire, and its z, stay one sign's,
+    so this adds no detection (a change of sign is one of 8 tried per line, so noise reaches
+    higher with it: README, "A wire whose sign changes"). Measured: on twin-1-256, 6 of the second
+    look's lines moved, all closer to the wire (mean error 0.86 -> 0.15 px); on seeds 2027 and 4242, 2.
+    """
+    hit = torch.nonzero(look["found"], as_tuple=True)[0]
+    turned = _line_sum_look(y[hit], height, camera, dataclasses.replace(params, line_sign_changes=1), block)
+    better = (turned["found"] & turned["sign_changed"] & ((turned["x"] - look["x"][hit]).abs() <= 2)
+              & (turned["z"] > look["z"][hit]))
+    out = dict(look)
+    for key in ("x", "tilt"):
+        out[key] = look[key].clone()
+        out[key][hit] = torch.where(better, turned[key].to(look[key].dtype), look[key][hit])
+    return out
 
 
 @lru_cache(maxsize=16)
@@ -618,7 +653,7 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
                          f"{height // block} blocks of {block} rows")
     if camera is not None:
         camera = camera.for_image(width, height)
-    return _line_sum_look(means if means.is_floating_point() else means.float(), height, camera, params, block)
+    return _second_look(means if means.is_floating_point() else means.float(), height, camera, params, block)
 
 
 #: The second look measures a line against at least this many lines with some response.
