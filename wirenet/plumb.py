@@ -478,7 +478,8 @@ def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: in
     their own sign. Only the place moves: whether the line is a wire, and its z, stay one sign's,
     so this adds no detection (a change of sign is one of 8 tried per line, so noise reaches
     higher with it: README, "A wire whose sign changes"). Measured: on twin-1-256, 6 of the second
-    look's lines moved, all closer to the wire (mean error 0.86 -> 0.15 px); on seeds 2027 and 4242, 2.
+    look's lines moved, all closer to the wire (mean error 0.86 -> 0.15 px); on seed 4242, 2 (1.02 and
+    1.58 -> 0.03 and 0.19 px); on seed 2027, none.
     """
     hit = torch.nonzero(look["found"], as_tuple=True)[0]
     turned = _line_sum_look(y[hit], height, camera, dataclasses.replace(params, line_sign_changes=1), block)
