@@ -4,6 +4,7 @@
 import dataclasses
 import math
 
+import cv2
 import numpy as np
 import pytest
 import torch
@@ -11,7 +12,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet.plumb import (PlumbLineDetector, PlumbParams, _split_scores, detect_plumb, line_sum_look, plumb_line,
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sums, _rectifying_grid,
+                           _ridge_response, _split_scores, detect_plumb, line_sum_look, plumb_line,
                            plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
@@ -602,3 +604,73 @@ def test_a_frame_mostly_clipped_to_black_measures_lines_against_the_rest(seed):
     lit_look = line_sum_look(row_blocks(_clipped_scene(seed, wire_x=600.3, amplitude=40.0)), height=600)
     # its mean response along the line, in grey levels: a lit wire's several, the noise's best line's a fraction
     assert float(lit_look["amplitude"][0]) > 5 and 0 < float(look["amplitude"][0]) < 0.5
+
+
+def _reference_line_spread(camera: CameraModel | None, width: int, height: int, frames: int,
+                           seed: int) -> torch.Tensor:
+    """The spread of the second look's line sums over frames of white noise, measured: ``(T, W)``,
+    in units of the response's own spread (what ``_line_noise`` predicts)."""
+    params = PlumbParams()
+    block = _block_size(width, params)
+    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
+    generator = torch.Generator().manual_seed(seed)
+    total, batch = 0.0, 50
+    for _ in range(frames // batch):
+        y = 100 + torch.randn(batch, 1, height // block, width, generator=generator)
+        steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
+        response = _ridge_response(y, params, tolerance=params.line_tolerance * 1.4826 * steps.median(dim=1).values,
+                                   signed=True)
+        response = response / response[..., 10:-10].std(dim=(1, 2, 3), keepdim=True)
+        rectified = torch.nn.functional.grid_sample(response, grid.expand(batch, -1, -1, -1), align_corners=True)
+        sums = _line_sums(rectified[:, 0], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt, groups=1)
+        total = total + (sums.sums[:, :, 0].double() ** 2).sum(0)
+    return (total / (frames // batch * batch)).sqrt().float()
+
+
+@pytest.mark.parametrize("view", ["LtoL", "RtoR", None])
+def test_each_line_noise_is_the_spread_of_its_sum_over_noise(view):
+    """The predicted spread of every line's sum equals the one measured over 200 frames of white
+    noise, within the measurement's own error (5 % per line at 200 frames; measured: medians of the
+    ratio 0.995-0.997, 1st and 99th percentiles 0.87-0.88 and 1.11-1.12): lines read between pixel
+    columns have less noise than lines along them (2.3x between the extremes with a camera)."""
+    width, height = 400, 300
+    camera = None if view is None else view_camera(view).for_image(width, height)
+    predicted = _line_noise(camera, height, width, _block_size(width, PlumbParams()), PlumbParams().max_tilt)
+    measured = _reference_line_spread(camera, width, height, frames=200, seed=7)
+    inner = (slice(None), slice(12, width - 12))  # the look leaves its edge columns out
+    ratio = (measured / predicted)[inner].numpy()
+    assert 0.98 < np.median(ratio) < 1.02
+    assert 0.85 < np.percentile(ratio, 1) and np.percentile(ratio, 99) < 1.15
+    if view is not None:
+        assert float(predicted[inner].max() / predicted[inner].min()) > 2
+
+
+def test_a_noise_line_along_pixel_columns_is_not_a_wire():
+    """Twin seed 2024, LtoL session 3, frame 51 has no wire. Its noise happens to make a ridge of
+    0.36 grey levels down pixel column 1933, 46 px from the principal point, where undistortion
+    barely moves a column: against the frame's other lines, which all read between pixel columns
+    somewhere, that line stands out by z 14.9, over the bar of 14. Each line in units of its own
+    noise, it stands out by 3.7: below ``line_noise_z_min``, so no wire."""
+    image, truth = render_frame("LtoL", 3, 51, seed=2024)
+    assert not truth["has_wire"]
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])  # as the twin writes it
+    blocks = row_blocks(torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None])
+    camera = view_camera("LtoL")
+    look = line_sum_look(blocks, height=3000, camera=camera)
+    assert float(look["z"][0]) >= PlumbParams().line_z_min and abs(float(look["x"][0]) - 1933) < 1
+    assert float(look["noise_z"][0]) < 5 and not bool(look["found"][0])
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+    unchecked = line_sum_look(blocks, height=3000, camera=camera, params=PlumbParams(line_noise_z_min=None))
+    assert bool(unchecked["found"][0]) and torch.isnan(unchecked["noise_z"]).all()
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_faint_wire_stands_out_against_its_own_noise_too(seed):
+    """The faint wire of the second look's tests clears both bars; asked for an impossible
+    ``line_noise_z_min``, the look reports it as not found, with the same line and z."""
+    blocks = row_blocks(_faint_line(4.0, seed=seed))
+    look = line_sum_look(blocks, height=600)
+    assert bool(look["found"][0]) and float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min
+    strict = line_sum_look(blocks, height=600, params=PlumbParams(line_noise_z_min=1e9))
+    assert not bool(strict["found"][0])
+    assert all(torch.equal(look[k], strict[k]) for k in ("x", "z", "noise_z"))

@@ -149,6 +149,20 @@ class PlumbParams:
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
             wires it found reached 19.7 or more.
+        line_noise_z_min: and the second look's line must stand this many robust standard
+            deviations above the frame's lines when each line's sum is measured in units of its own
+            noise (:func:`_line_noise`). The lines read the response between pixel columns in
+            different ways, and a line read on pixel centres all the way down (a plumb line near
+            the principal point) has up to 2.4x the noise of one read between them, so against one
+            yardstick for all the lines, noise along pixel columns can reach ``line_z_min``: twin
+            seed 2024, LtoL session 3, frame 51 has no wire and a noise line at z 14.9, noise z 3.7.
+            8 was fixed before it was tried on frames, from white noise through the LtoL and RtoR
+            cameras (60 frames each: no line above 6.6 and 7.4; the LtoR and RtoL cameras, measured
+            after, 7.1 and 8.4, where a noise line would also need ``line_z_min``). On 3,264 cached
+            twin and wall frames it removed one line (walls seed 10, z 14.0, noise z 4.6: a false
+            detection, and a wrong line where the scene has its wire) and no wire (the lowest
+            noise z of the 132 wires the look found: 8.4, a plumb wire near the principal point).
+            ``None``: not asked.
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -180,6 +194,7 @@ class PlumbParams:
     line_sign_changes: int = 0
     line_changed_z_min: float = 18.0
     subpixel: str = "gaussian"
+    line_noise_z_min: float | None = 8.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -493,16 +508,24 @@ def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: in
 
 
 @lru_cache(maxsize=16)
-def _rectifying_grid(camera: CameraModel | None, height: int, width: int,
-                     block: int) -> tuple[np.ndarray, np.ndarray]:
-    """Where each block row and column of the undistorted frame lies in the raw block image, as
-    ``grid_sample`` coordinates ``(1, Hb, W, 2)`` in [-1, 1]; and the rows' undistorted v."""
+def _rectified_sources(camera: CameraModel | None, height: int, width: int,
+                       block: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Where each block row and column of the undistorted frame lies in the raw block image:
+    its column ``u`` and block row, ``(Hb, W)`` float64 each; and the rows' undistorted v ``(Hb,)``."""
     blocks = height // block
     rows = (np.arange(blocks) + 0.5) * block - 0.5
     uu, vv = np.meshgrid(np.arange(width, dtype=np.float64), rows)
     if camera is not None:
         uu, vv = camera.distort_pixels(uu, vv)
-    block_row = (vv + 0.5) / block - 0.5
+    return uu, (vv + 0.5) / block - 0.5, rows
+
+
+@lru_cache(maxsize=16)
+def _rectifying_grid(camera: CameraModel | None, height: int, width: int,
+                     block: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_rectified_sources` as ``grid_sample`` coordinates ``(1, Hb, W, 2)`` in [-1, 1]; and the rows' v."""
+    uu, block_row, rows = _rectified_sources(camera, height, width, block)
+    blocks = block_row.shape[0]
     grid = np.stack([uu / max(width - 1, 1) * 2 - 1, block_row / max(blocks - 1, 1) * 2 - 1], axis=-1)
     return grid[None].astype(np.float32), rows.astype(np.float32)
 
@@ -539,6 +562,57 @@ def _shift_rows(a: torch.Tensor, shift: torch.Tensor, *, padded: torch.Tensor | 
     return out
 
 
+class _LineGeometry(NamedTuple):
+    """How :func:`_line_sums` composes lines from band sums (see there)."""
+    band: torch.Tensor  # (R,): each row's band of band_rows rows
+    centre: torch.Tensor  # (nbands,): the bands' mean v
+    band_taus: list[float]  # the band tilts, spaced so that a row moves by at most half a pixel within its band
+    reach: int  # how far a band tilt moves a row, in whole pixels, plus a margin
+    tilts: torch.Tensor  # (T,)
+    pad: int  # columns padded on each side of the band sums
+    band_tilt: torch.Tensor  # (T,): per tilt, its band tilt k
+    offsets: torch.Tensor  # (T, nbands): per tilt and band, the slice start in the padded band sums
+    phase: torch.Tensor  # (T, nbands): per tilt and band, 0 (on the band sum) or 1 (half a pixel on)
+
+
+def _line_geometry(rows_v: torch.Tensor, *, y_mid: float, max_tilt: float, band_rows: int = 8) -> _LineGeometry:
+    """The bands, band tilts, line tilts and each line's part in each band, for rows at ``rows_v``."""
+    rows = rows_v.shape[0]
+    device, dtype = rows_v.device, rows_v.dtype
+    nbands = math.ceil(rows / band_rows)
+    band = torch.arange(rows, device=device) // band_rows
+    count = torch.bincount(band, minlength=nbands).to(dtype)
+    centre = torch.zeros(nbands, device=device, dtype=dtype).index_add_(0, band, rows_v) / count
+    spread = (rows_v - centre[band]).abs().max().item()
+    step = 0.5 / (spread + 1e-6)
+    k_max = math.ceil(max_tilt / step)
+    reach = math.ceil(k_max * step * spread) + 2
+    band_taus = (torch.arange(-k_max, k_max + 1, device=device) * step).tolist()
+    half_height = max((rows_v.max() - y_mid).item(), (y_mid - rows_v.min()).item(), 1.0)
+    n_tilts = max(1, math.ceil(max_tilt * half_height))
+    tilts = torch.linspace(-max_tilt, max_tilt, 2 * n_tilts + 1, device=device)
+    pad = math.ceil(max_tilt * (centre - y_mid).abs().max().item()) + 2
+    band_tilt = torch.round(tilts / step + k_max).long().clamp(0, 2 * k_max)
+    half_pixels = torch.round(2 * tilts[:, None] * (centre[None, :] - y_mid)).long()  # (T, nbands)
+    offsets = torch.div(half_pixels, 2, rounding_mode="floor") + pad
+    return _LineGeometry(band, centre, band_taus, reach, tilts, pad, band_tilt, offsets, half_pixels % 2)
+
+
+def _sum_along_lines(phases: torch.Tensor, geometry: _LineGeometry, groups: int, width: int) -> torch.Tensor:
+    """``(..., T, G, W)``: each line's band parts from ``phases`` ``(..., K, 2, nbands, W + 2 pad)``,
+    added up in ``groups`` stretches of the height."""
+    nbands = phases.shape[-2]
+    n_groups = min(groups, nbands)
+    sums = phases.new_zeros(*phases.shape[:-4], geometry.tilts.numel(), n_groups, width)
+    for i, (k, offset_i, phase_i) in enumerate(zip(geometry.band_tilt.tolist(), geometry.offsets.tolist(),
+                                                  geometry.phase.tolist())):
+        for g in range(n_groups):
+            total = sums[..., i, g, :]  # a view, added to in place
+            for j in range(math.ceil(g * nbands / n_groups), math.ceil((g + 1) * nbands / n_groups)):
+                total += phases[..., k, phase_i[j], j, offset_i[j]:offset_i[j] + width]
+    return sums
+
+
 class _LineSums(NamedTuple):
     sums: torch.Tensor  # (B, T, G, W): the response summed along each line x0 + t (v - y_mid), per group of bands
     tilts: torch.Tensor  # (T,)
@@ -564,38 +638,108 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     interpolations.
     """
     batch, rows, width = response.shape
-    device = response.device
-    nbands = math.ceil(rows / band_rows)
-    band = torch.arange(rows, device=device) // band_rows
-    count = torch.bincount(band, minlength=nbands).to(response.dtype)
-    centre = torch.zeros(nbands, device=device, dtype=response.dtype).index_add_(0, band, rows_v) / count
-    step = 0.5 / ((rows_v - centre[band]).abs().max().item() + 1e-6)
-    k_max = math.ceil(max_tilt / step)
-    reach = math.ceil(k_max * step * (rows_v - centre[band]).abs().max().item()) + 2
+    geometry = _line_geometry(rows_v, y_mid=y_mid, max_tilt=max_tilt, band_rows=band_rows)
+    band, centre, reach = geometry.band, geometry.centre, geometry.reach
+    nbands = centre.shape[0]
     padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
     band_sums = torch.stack([
-        torch.zeros(batch, nbands, width, device=device, dtype=response.dtype).index_add_(
+        torch.zeros(batch, nbands, width, device=response.device, dtype=response.dtype).index_add_(
             1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
-        for tau in (torch.arange(-k_max, k_max + 1, device=device) * step).tolist()], dim=1)  # (B, K, nbands, W)
-    half_height = max((rows_v.max() - y_mid).item(), (y_mid - rows_v.min()).item(), 1.0)
-    n_tilts = max(1, math.ceil(max_tilt * half_height))
-    tilts = torch.linspace(-max_tilt, max_tilt, 2 * n_tilts + 1, device=device)
-    pad = math.ceil(max_tilt * (centre - y_mid).abs().max().item()) + 2
+        for tau in geometry.band_taus], dim=1)  # (B, K, nbands, W)
     halves = torch.zeros_like(band_sums)
     halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
-    phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (pad, pad))
-    band_tilt = torch.round(tilts / step + k_max).long().clamp(0, 2 * k_max)
-    half_pixels = torch.round(2 * tilts[:, None] * (centre[None, :] - y_mid)).long()  # (T, nbands)
-    offsets = torch.div(half_pixels, 2, rounding_mode="floor") + pad
-    phase = half_pixels % 2
-    n_groups = min(groups, nbands)
-    sums = torch.zeros(batch, tilts.numel(), n_groups, width, device=device, dtype=response.dtype)
-    for i, (k, offset_i, phase_i) in enumerate(zip(band_tilt.tolist(), offsets.tolist(), phase.tolist())):
-        for g in range(n_groups):
-            total = sums[:, i, g]  # a view, added to in place
-            for j in range(math.ceil(g * nbands / n_groups), math.ceil((g + 1) * nbands / n_groups)):
-                total += phases[:, k, phase_i[j], j, offset_i[j]:offset_i[j] + width]
-    return _LineSums(sums, tilts, phases, band_tilt, offsets, phase)
+    phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (geometry.pad, geometry.pad))
+    sums = _sum_along_lines(phases, geometry, groups, width)
+    return _LineSums(sums, geometry.tilts, phases, geometry.band_tilt, geometry.offsets, geometry.phase)
+
+
+@lru_cache(maxsize=16)
+def _line_noise(camera: CameraModel | None, height: int, width: int, block: int, max_tilt: float) -> torch.Tensor:
+    """``(T, W)`` float32: the standard deviation of each line's sum in :func:`_line_sum_look`
+    when its response is a wall's noise, in units of the response's own.
+
+    Each line reads the response between columns three times (the rectifying ``grid_sample``, the
+    band tilts' shifts, the half-pixel phase), and interpolating averages neighbours whose noise
+    is anticorrelated: a row read half a
+    pixel between columns keeps 1/6 of the variance of one read on a column. So lines differ in
+    noise by up to ~2.4x, and with one yardstick for all the lines of a frame, noise lines that
+    run along pixel columns (plumb ones near the principal point, where undistortion barely moves
+    a column) stand out: they were 82 % of the strongest lines on frames of white noise.
+
+    On a wall's noise the look's tolerance forgives the flanks, which leaves the response the
+    discrete Laplacian ``y[x] - (y[x - 1] + y[x + 1]) / 2`` of independent block means (measured
+    on white noise: correlations -0.666 and 0.166 at lags 1 and 2 columns, below 0.002 beyond).
+
+    Computed once per camera and size (about 3 s at 4000 x 3000 on two cores, 0.2 s at 1000 x 750)
+    from the same geometry as the sums: each row's weights over raw columns, composed from the
+    three interpolations, and the variance of that weighted sum of Laplacian noise (``|L * w|^2``);
+    neighbouring rows that the rectification reads from one raw block row add their covariance.
+    Per band tilt and phase, these add up along the lines like the sums. Rows count as equally
+    noisy. ``tests/test_plumb.py`` measures the prediction against 200 frames of noise.
+    """
+    uu, block_row, rows = _rectified_sources(camera, height, width, block)
+    blocks = block_row.shape[0]
+    u, b_row = torch.from_numpy(uu), torch.from_numpy(block_row)  # float64: exact floors
+    raw_col = torch.floor(u).long()
+    raw_frac = (u - raw_col).float()
+    top = torch.floor(b_row).long()
+    g = (b_row - top).float()
+    rows_v = torch.from_numpy(rows).float()
+    geometry = _line_geometry(rows_v, y_mid=(height - 1) / 2, max_tilt=max_tilt)
+    band, centre = geometry.band, geometry.centre
+    nbands = centre.shape[0]
+    x = torch.arange(width)
+    row_index = torch.arange(blocks)[:, None]
+    # raw columns one row's weights span: 3 rectified columns, 2 raw ones each
+    taps = int((raw_col[:, 2:] - raw_col[:, :-2]).max()) + 2 if width > 2 else 2
+    band_var = torch.zeros(len(geometry.band_taus), 2, nbands, width)
+    for k, tau in enumerate(geometry.band_taus):
+        shift = tau * (rows_v - centre[band])
+        low = torch.floor(shift)
+        f2 = (shift - low)[:, None]
+        base = x[None, :] + low.long()[:, None]  # (R, W): the rectified column each band-sum column reads first
+        at = base.clamp(0, width - 1)
+        anchor = raw_col[row_index, at]
+        # grid_sample's two raw block rows under each sample, and their weights (0 outside the image)
+        t0, gv = top[row_index, at], g[row_index, at]
+        vertical = ((t0, (1 - gv) * ((t0 >= 0) & (t0 < blocks))), (t0 + 1, gv * ((t0 + 1 >= 0) & (t0 + 1 < blocks))))
+        own = sum(w * w for _, w in vertical)  # a sample's variance over its raw rows
+        shared = sum(wa[:-1] * wb[1:] * (ra[:-1] == rb[1:]) for ra, wa in vertical for rb, wb in vertical)
+        # Rows of one band are read at its band-sum column x and move by a pixel or two from row to
+        # row; the last row of a band and the first of the next are read at the line's offsets in
+        # each, which the band sums do not know: that pair takes the covariance of the pair above.
+        within = band[1:] == band[:-1]
+        step = torch.where(within[:, None], anchor[1:] - anchor[:-1], torch.zeros_like(anchor[1:]))
+        slots = torch.arange(taps + 2)[None, None, :] - step[..., None]  # row i's slots in row i + 1's kernel
+        aligned = (slots >= 0) & (slots <= taps + 1)
+        slots = slots.clamp(0, taps + 1)
+        for phase, weights in enumerate(((1 - f2, f2, torch.zeros_like(f2)), (0.5 * (1 - f2), 0.5 + 0 * f2, 0.5 * f2))):
+            kernel = torch.zeros(blocks, width, taps + 2)  # one column of margin each side
+            for a, weight in enumerate(weights):
+                column = base + a
+                valid = (column >= 0) & (column <= width - 1)
+                column = column.clamp(0, width - 1)
+                col0, frac = raw_col[row_index, column], raw_frac[row_index, column]
+                for e, share in ((0, 1 - frac), (1, frac)):
+                    raw = col0 + e
+                    ok = valid & (raw >= 0) & (raw <= width - 1)
+                    slot = (raw - anchor).clamp(0, taps - 1) + 1
+                    kernel.scatter_add_(2, slot[..., None], (weight * share * ok)[..., None])
+            lap = kernel.clone()  # the kernel as seen by Laplacian noise: L * w
+            lap[..., 1:] -= 0.5 * kernel[..., :-1]
+            lap[..., :-1] -= 0.5 * kernel[..., 1:]
+            variance = (lap * lap).sum(-1) * own
+            # a raw row read by two neighbouring rows of the frame: their covariance, kernels aligned on raw columns
+            inner = (lap[:-1] * lap[1:].gather(2, slots) * aligned).sum(-1)
+            border = torch.nonzero(~within[1:] & within[:-1], as_tuple=True)[0] + 1
+            inner[border] = inner[border - 1]
+            inner[~within & ~torch.nn.functional.pad(within[:-1], (1, 0))] = 0  # a band of one row
+            variance[:-1] += 2 * shared * inner
+            variance /= 1.5  # in units of the response's own variance: Laplacian noise has 1.5x its input's
+            band_var[k, phase] = torch.zeros(nbands, width).index_add_(0, band, variance)
+    phases = torch.nn.functional.pad(band_var, (geometry.pad, geometry.pad))
+    line_var = _sum_along_lines(phases, geometry, 1, width)[:, 0]  # (T, W)
+    return line_var.clamp_min(1e-12).sqrt()
 
 
 def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
@@ -773,10 +917,23 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
     sign_changed = changed.gather(1, x0[:, None])[:, 0].bool()
     found = (best_margin >= 0) & along & torch.isfinite(x)
+    noise_z = torch.full_like(z, float("nan"))
+    if params.line_noise_z_min is not None:
+        # The same line against the frame's lines each in units of its own noise (lines differ
+        # in noise by up to ~2.4x, see _line_noise): a noise line along pixel columns must not
+        # pass for a wire by standing out against lines that read between them.
+        scale = _line_noise(camera, height, width, block, params.max_tilt).to(device=device, dtype=scores.dtype)
+        own = scores.detach() / scale
+        own_median, own_spread = _line_profile_scale(own.max(dim=2).values[..., edge:width - edge].flatten(0, 1))
+        own_median, own_spread = own_median.view(changes, batch), own_spread.view(changes, batch)
+        at_x0 = changed.gather(1, x0[:, None])[:, 0]
+        images = torch.arange(batch, device=device)
+        noise_z = (own[at_x0, images, tilt_index, x0] - own_median[at_x0, images]) / own_spread[at_x0, images]
+        found &= noise_z >= params.line_noise_z_min
     # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
     amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / rectified.shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
-            "sign_changed": sign_changed, "amplitude": amplitude}
+            "sign_changed": sign_changed, "amplitude": amplitude, "noise_z": noise_z}
 
 
 def _gaussian_offset(y: torch.Tensor, b: torch.Tensor, row: torch.Tensor, col: torch.Tensor, sign: torch.Tensor,
