@@ -670,7 +670,7 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
     discrete Laplacian ``y[x] - (y[x - 1] + y[x + 1]) / 2`` of independent block means (measured
     on white noise: correlations -0.666 and 0.166 at lags 1 and 2 columns, below 0.002 beyond).
 
-    Computed once per camera and size (about 3 s at 4000 x 3000 on two cores, 0.2 s at 1000 x 750)
+    Computed once per camera and size (about 2 s at 4000 x 3000 on two cores, 0.2 s at 1000 x 750)
     from the same geometry as the sums: each row's weights over raw columns, composed from the
     three interpolations, and the variance of that weighted sum of Laplacian noise (``|L * w|^2``);
     neighbouring rows that the rectification reads from one raw block row add their covariance.
@@ -713,18 +713,21 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
         slots = torch.arange(taps + 2)[None, None, :] - step[..., None]  # row i's slots in row i + 1's kernel
         aligned = (slots >= 0) & (slots <= taps + 1)
         slots = slots.clamp(0, taps + 1)
+        # the raw columns under the three rectified columns a row may read, and their shares
+        reads = []
+        for a in range(3):
+            column = base + a
+            valid = (column >= 0) & (column <= width - 1)
+            column = column.clamp(0, width - 1)
+            col0, frac = raw_col[row_index, column], raw_frac[row_index, column]
+            for e, share in ((0, 1 - frac), (1, frac)):
+                raw = col0 + e
+                ok = valid & (raw >= 0) & (raw <= width - 1)
+                reads.append((a, ((raw - anchor).clamp(0, taps - 1) + 1)[..., None], (share * ok)[..., None]))
         for phase, weights in enumerate(((1 - f2, f2, torch.zeros_like(f2)), (0.5 * (1 - f2), 0.5 + 0 * f2, 0.5 * f2))):
             kernel = torch.zeros(blocks, width, taps + 2)  # one column of margin each side
-            for a, weight in enumerate(weights):
-                column = base + a
-                valid = (column >= 0) & (column <= width - 1)
-                column = column.clamp(0, width - 1)
-                col0, frac = raw_col[row_index, column], raw_frac[row_index, column]
-                for e, share in ((0, 1 - frac), (1, frac)):
-                    raw = col0 + e
-                    ok = valid & (raw >= 0) & (raw <= width - 1)
-                    slot = (raw - anchor).clamp(0, taps - 1) + 1
-                    kernel.scatter_add_(2, slot[..., None], (weight * share * ok)[..., None])
+            for a, slot, share in reads:
+                kernel.scatter_add_(2, slot, weights[a][..., None] * share)
             lap = kernel.clone()  # the kernel as seen by Laplacian noise: L * w
             lap[..., 1:] -= 0.5 * kernel[..., :-1]
             lap[..., :-1] -= 0.5 * kernel[..., 1:]
