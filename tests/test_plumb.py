@@ -12,9 +12,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sums, _rectifying_grid,
-                           _ridge_response, _split_scores, detect_plumb, line_sum_look, plumb_line,
-                           plumb_line_from_blocks, row_blocks)
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sum_look, _line_sums,
+                           _rectifying_grid, _ridge_response, _split_scores, detect_plumb, line_sum_look,
+                           plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
@@ -672,5 +672,20 @@ def test_a_faint_wire_stands_out_against_its_own_noise_too(seed):
     look = line_sum_look(blocks, height=600)
     assert bool(look["found"][0]) and float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min
     strict = line_sum_look(blocks, height=600, params=PlumbParams(line_noise_z_min=1e9))
-    assert not bool(strict["found"][0])
-    assert all(torch.equal(look[k], strict[k]) for k in ("x", "z", "noise_z"))
+    assert not bool(strict["found"][0]) and bool(strict["stands_out"][0])
+    assert all(torch.equal(look[k], strict[k]) for k in ("x", "z"))
+
+
+def test_the_noise_check_is_the_reported_lines():
+    """Twin seed 4242, LtoR session 3, frame 402: a wire of 0.2 grey levels on average, bright above
+    and dark below. Its one-sign line (z 18.0) is plumb, 1 px off, and just fails the noise check
+    (7.98); the line placed as turned, 0.03 px off, stands out in its own noise by 18.6: found there."""
+    image, truth = render_frame("LtoR", 3, 402, seed=4242)
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    blocks = row_blocks(torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None])
+    camera = view_camera("LtoR")
+    look = line_sum_look(blocks, height=3000, camera=camera)
+    assert bool(look["found"][0]) and abs(float(look["x"][0]) - truth["x"]) < 0.1
+    assert float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min
+    raw = _line_sum_look(blocks.float(), 3000, camera.for_image(4000, 3000), PlumbParams(), 16)
+    assert bool(raw["stands_out"][0]) and not bool(raw["found"][0]) and abs(float(raw["x"][0]) - truth["x"]) > 0.8

@@ -162,7 +162,8 @@ class PlumbParams:
             twin and wall frames it removed one line (walls seed 10, z 14.0, noise z 4.6: a false
             detection, and a wrong line where the scene has its wire) and no wire (the lowest
             noise z of the 132 wires the look found: 8.4, a plumb wire near the principal point).
-            ``None``: not asked.
+            It is the reported line's: where :func:`_placed_as_turned` moves the line, the turned
+            line's. ``None``: not asked.
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -476,7 +477,7 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     """:func:`_line_sum_look`, and where it finds a line with one sign all the way down (the
     default), that line placed by :func:`_placed_as_turned`."""
     look = _line_sum_look(y, height, camera, params, block)
-    if params.line_sign_changes == 0 and bool(look["found"].any()):
+    if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
         look = _placed_as_turned(look, y, height, camera, params, block)
     return look
 
@@ -490,17 +491,25 @@ def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: in
     when one part outweighs the other, but the sum is largest on a line tilted through the wire
     where it is bright and through its side lobe (the other sign, a pixel beside it) where it is
     dark: 1 px off at the middle row. The hypothesis with one change of sign takes both parts in
-    their own sign. Only the place moves: whether the line is a wire, and its z, stay one sign's,
-    so this adds no detection (a change of sign is one of 8 tried per line, so noise reaches
-    higher with it: README, "A wire whose sign changes"). Measured: on twin-1-256, 6 of the second
+    their own sign. Only the place moves: whether the line stands out, and its z, stay one sign's
+    (a change of sign is one of 8 tried per line, so noise reaches higher with it: README, "A wire
+    whose sign changes"); the noise check (``line_noise_z_min``) is the reported line's, so a
+    one-sign line that stands out but fails it is found where its turned line passes it (twin
+    seed 4242, LtoR session 3, frame 402: one sign plumb at noise z 7.98 and 1.0 px off, turned
+    18.6 and 0.03 px off). Measured: on twin-1-256, 6 of the second
     look's lines moved, all closer to the wire (mean error 0.86 -> 0.15 px); on seed 4242, 2 (1.02 and
     1.58 -> 0.03 and 0.19 px); on seed 2027, none.
     """
-    hit = torch.nonzero(look["found"], as_tuple=True)[0]
+    hit = torch.nonzero(look["stands_out"], as_tuple=True)[0]
     turned = _line_sum_look(y[hit], height, camera, dataclasses.replace(params, line_sign_changes=1), block)
     better = (turned["found"] & turned["sign_changed"] & ((turned["x"] - look["x"][hit]).abs() <= 2)
               & (turned["z"] > look["z"][hit]))
     out = dict(look)
+    # The noise check (line_noise_z_min) is the reported line's: the turned one where it is taken.
+    out["found"] = look["found"].clone()
+    out["found"][hit] |= better
+    out["noise_z"] = look["noise_z"].clone()
+    out["noise_z"][hit] = torch.where(better, turned["noise_z"].to(look["noise_z"].dtype), look["noise_z"][hit])
     for key in ("x", "tilt"):
         out[key] = look[key].clone()
         out[key][hit] = torch.where(better, turned[key].to(look[key].dtype), look[key][hit])
@@ -920,6 +929,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     x = x0.to(y.dtype) + delta.clamp(-0.5, 0.5)
     sign_changed = changed.gather(1, x0[:, None])[:, 0].bool()
     found = (best_margin >= 0) & along & torch.isfinite(x)
+    stands_out = found.clone()  # before the noise check: the line that _placed_as_turned may move
     noise_z = torch.full_like(z, float("nan"))
     if params.line_noise_z_min is not None:
         # The same line against the frame's lines each in units of its own noise (lines differ
@@ -936,7 +946,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
     amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / rectified.shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
-            "sign_changed": sign_changed, "amplitude": amplitude, "noise_z": noise_z}
+            "sign_changed": sign_changed, "amplitude": amplitude, "noise_z": noise_z, "stands_out": stands_out}
 
 
 def _gaussian_offset(y: torch.Tensor, b: torch.Tensor, row: torch.Tensor, col: torch.Tensor, sign: torch.Tensor,
