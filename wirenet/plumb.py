@@ -29,7 +29,9 @@ What the paper's methods could not use, and this detector does:
   and dark lower down). A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
   for it; the strongest line that does answer along the height is taken, so a stronger streak does
-  not hide a wire elsewhere in the frame.
+  not hide a wire elsewhere in the frame. Lines read the response on pixel centres or between
+  them, which changes their noise by up to 2.4x: the line must also stand out with each line
+  measured against its own noise (:func:`_line_noise`), so noise along a pixel column is not a wire.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
   profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
   for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
