@@ -671,9 +671,8 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
 
     Each line reads the response between columns three times (the rectifying ``grid_sample``, the
     band tilts' shifts, the half-pixel phase), and interpolating averages neighbours whose noise
-    is anticorrelated: a row read half a
-    pixel between columns keeps 1/6 of the variance of one read on a column. So lines differ in
-    noise by up to ~2.4x, and with one yardstick for all the lines of a frame, noise lines that
+    is anticorrelated: a row read half a pixel between columns keeps 1/6 of the variance of one
+    read on a column. So lines differ in noise by up to ~2.4x, and with one yardstick for all the lines of a frame, noise lines that
     run along pixel columns (plumb ones near the principal point, where undistortion barely moves
     a column) stand out: they were 82 % of the strongest lines on frames of white noise.
 
@@ -714,12 +713,14 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
         # grid_sample's two raw block rows under each sample, and their weights (0 outside the image)
         t0, gv = top[row_index, at], g[row_index, at]
         vertical = ((t0, (1 - gv) * ((t0 >= 0) & (t0 < blocks))), (t0 + 1, gv * ((t0 + 1 >= 0) & (t0 + 1 < blocks))))
-        own = sum(w * w for _, w in vertical)  # a sample's variance over its raw rows
+        vertical_var = sum(w * w for _, w in vertical)  # a sample's variance over its raw rows
         shared = sum(wa[:-1] * wb[1:] * (ra[:-1] == rb[1:]) for ra, wa in vertical for rb, wb in vertical)
         # Rows of one band are read at its band-sum column x and move by a pixel or two from row to
         # row; the last row of a band and the first of the next are read at the line's offsets in
         # each, which the band sums do not know: that pair takes the covariance of the pair above.
         within = band[1:] == band[:-1]
+        border = torch.nonzero(~within[1:] & within[:-1], as_tuple=True)[0] + 1
+        lone = ~within & ~torch.nn.functional.pad(within[:-1], (1, 0))  # a band of one row
         step = torch.where(within[:, None], anchor[1:] - anchor[:-1], torch.zeros_like(anchor[1:]))
         slots = torch.arange(taps + 2)[None, None, :] - step[..., None]  # row i's slots in row i + 1's kernel
         aligned = (slots >= 0) & (slots <= taps + 1)
@@ -735,19 +736,18 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
                 raw = col0 + e
                 ok = valid & (raw >= 0) & (raw <= width - 1)
                 reads.append((a, ((raw - anchor).clamp(0, taps - 1) + 1)[..., None], (share * ok)[..., None]))
-        for phase, weights in enumerate(((1 - f2, f2, torch.zeros_like(f2)), (0.5 * (1 - f2), 0.5 + 0 * f2, 0.5 * f2))):
+        for phase, weights in enumerate(((1 - f2, f2, torch.zeros_like(f2)), (0.5 * (1 - f2), torch.full_like(f2, 0.5), 0.5 * f2))):
             kernel = torch.zeros(blocks, width, taps + 2)  # one column of margin each side
             for a, slot, share in reads:
                 kernel.scatter_add_(2, slot, weights[a][..., None] * share)
             lap = kernel.clone()  # the kernel as seen by Laplacian noise: L * w
             lap[..., 1:] -= 0.5 * kernel[..., :-1]
             lap[..., :-1] -= 0.5 * kernel[..., 1:]
-            variance = (lap * lap).sum(-1) * own
+            variance = (lap * lap).sum(-1) * vertical_var
             # a raw row read by two neighbouring rows of the frame: their covariance, kernels aligned on raw columns
             inner = (lap[:-1] * lap[1:].gather(2, slots) * aligned).sum(-1)
-            border = torch.nonzero(~within[1:] & within[:-1], as_tuple=True)[0] + 1
             inner[border] = inner[border - 1]
-            inner[~within & ~torch.nn.functional.pad(within[:-1], (1, 0))] = 0  # a band of one row
+            inner[lone] = 0
             variance[:-1] += 2 * shared * inner
             variance /= 1.5  # in units of the response's own variance: Laplacian noise has 1.5x its input's
             band_var[k, phase] = torch.zeros(nbands, width).index_add_(0, band, variance)
