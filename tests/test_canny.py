@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 from scipy import ndimage
 
 import wirenet.ops.canny as canny_module
+import wirenet.ops.filter2d as filter2d_module
 from wirenet.ops.canny import (Canny, canny, gradient_magnitude, hysteresis, mean_gradient, non_max_suppression,
                                sobel)
 from budget import examples
@@ -647,7 +648,10 @@ def test_runs_on_the_input_device(device):
 
 
 @pytest.mark.slow
-def test_compiled_kernel_matches_eager_and_cv2():
+@pytest.mark.parametrize("widen", [False, True], ids=["uint8-taps", "float32-taps"])
+def test_compiled_kernel_matches_eager_and_cv2(monkeypatch, widen):
+    """The compiled stages, reading the image and the marks as uint8 (AVX-512) and as float32 (AVX2)."""
+    monkeypatch.setattr(filter2d_module, "WIDEN_8BIT_TAPS", widen)
     img = _grey("astronaut")
     batch = torch.from_numpy(np.stack([img, cv2.GaussianBlur(img, (5, 5), 0)]))[:, None]
     for aperture, l2 in ((3, False), (5, True), (7, False)):

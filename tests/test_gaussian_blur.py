@@ -155,10 +155,12 @@ def test_batch_invariance():
 
 
 @pytest.mark.slow
-def test_compiled_path_matches_opencv(monkeypatch):
+@pytest.mark.parametrize("widen", [False, True], ids=["uint8-taps", "float32-taps"])
+def test_compiled_path_matches_opencv(monkeypatch, widen):
     """The fused kernel compiled for large CPU images, forced here on a small one (compiling takes
-    10-30 s on 2 cores, hence slow)."""
+    10-30 s on 2 cores, hence slow), reading its taps as uint8 (AVX-512) and as float32 (AVX2)."""
     monkeypatch.setattr(filter2d_module, "COMPILE_MIN_PIXELS", 0)
+    monkeypatch.setattr(filter2d_module, "WIDEN_8BIT_TAPS", widen)
     images = np.stack([photographs()["moon"][:72, :81], synthetic_images(4, "random", 1, 72, 81)[0]])
     _assert_matches_opencv(images, 5, 0.0)
     _assert_matches_opencv(images, (7, 3), 1.4, 0.6)

@@ -20,6 +20,7 @@ from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 from wirenet.ops._sparse import flat_nonzero
+from wirenet.ops.filter2d import taps_operand
 
 __all__ = ["sobel", "gradient_magnitude", "mean_gradient", "non_max_suppression", "hysteresis", "canny", "Canny"]
 
@@ -215,6 +216,13 @@ def _select(mask: torch.Tensor, if_true: torch.Tensor, if_false: torch.Tensor) -
     return (if_true & mask) | (if_false & ~mask)
 
 
+def _small_to_uint8(code: torch.Tensor) -> torch.Tensor:
+    """int32 values in [0, 255] as uint8, through float32 (exact): torch.compile's AVX2 code
+    narrows int32 to uint8 element by element but float32 with vector instructions, which
+    makes a stage that writes uint8 a third faster."""
+    return code.to(torch.float32).to(torch.uint8)
+
+
 def _sector(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
     """OpenCV's integer sector test as a uint8 code: bit 0 says "compare along the second
     axis of the pair" (vertical, or up-right/down-left), bit 1 says "diagonal".
@@ -229,7 +237,7 @@ def _sector(dx: torch.Tensor, dy: torch.Tensor) -> torch.Tensor:
     vertical = _gt(ys, ax * _TG67)
     diagonal = ~(horizontal | vertical)
     opposite = (dx ^ dy) >> 31
-    return ((vertical & 1) | (diagonal & (2 | (opposite & 1)))).to(torch.uint8)
+    return _small_to_uint8((vertical & 1) | (diagonal & (2 | (opposite & 1))))
 
 
 def _select_maxima(mp: torch.Tensor, sector: torch.Tensor) -> torch.Tensor:
@@ -599,8 +607,10 @@ def _gradient_stage(padded: torch.Tensor, ksize: int, l2: bool, rows: torch.Tens
     covers the image plus a 2-pixel ring, zeroed outside the image (OpenCV's rule) with the
     int32 row/column masks ``rows``/``cols`` (-1 inside); the sector covers the same grid (only
     the image plus a 1-pixel ring is used). All arithmetic is int32 (the int16 Sobel values are
-    exact in it).
+    exact in it). ``padded`` may hold its 8-bit values as float32 (:func:`taps_operand`), and
+    ``cols`` is held as its bits in float32 (:func:`_float_bits`).
     """
+    cols = cols.view(torch.int32)
     dx, dy = _sobel_valid(padded.to(torch.int32), ksize)
     if ksize == 7:
         # OpenCV scales the 7x7 Sobel by 1/16 (rounded half to even into int16) and divides
@@ -617,20 +627,23 @@ def _suppress_stage(mag: torch.Tensor, sector: torch.Tensor, low: torch.Tensor, 
     """Stage 2: uint8 NMS survivors with ``m > low`` (bit 0) and of those the strong ones,
     ``m > high`` (bit 1), on the image plus a 1-pixel ring (0 on the ring, from the int32 masks
     ``rows``/``cols``). Deciding "strong" here, where ``m`` is read anyway, spares the next
-    stage a second read of the int32 magnitude."""
+    stage a second read of the int32 magnitude. ``mag`` and ``cols`` are held as their bits in
+    float32 (:func:`_float_bits`)."""
+    mag, cols = mag.view(torch.int32), cols.view(torch.int32)
     H, W = mag.shape[-2] - 4, mag.shape[-1] - 4
     m = mag[..., 1:H + 3, 1:W + 3]
     cand = _select_maxima(mag, sector[..., 1:H + 3, 1:W + 3]) & _gt(m, low) & rows & cols & 1
-    return (cand | ((_gt(m, high) & cand) << 1)).to(torch.uint8)
+    return _small_to_uint8(cand | ((_gt(m, high) & cand) << 1))
 
 
 def _code_stage(marked: torch.Tensor) -> torch.Tensor:
     """Stage 3: stage 2's marks with their ring -> uint8 link code on the image. In int32 (the
-    compiled kernel vectorises it; uint8 arithmetic it did not), cast once at the end."""
+    compiled kernel vectorises it; uint8 arithmetic it did not), cast once at the end. The marks
+    may be held as float32 values (:func:`taps_operand`)."""
     H, W = marked.shape[-2] - 2, marked.shape[-1] - 2
     bits = marked.to(torch.int32)
     strong = (bits[..., 1:H + 1, 1:W + 1] >> 1) & 1
-    return _link_code_valid(bits & 1, strong).to(torch.uint8)
+    return _small_to_uint8(_link_code_valid(bits & 1, strong))
 
 
 def _inside_masks(H: int, W: int, ring: int, device) -> tuple[torch.Tensor, torch.Tensor]:
@@ -656,10 +669,19 @@ def _dense_stage(image: torch.Tensor, low: torch.Tensor, high: torch.Tensor, ksi
     gradient, suppress, code = stages or (_gradient_stage, _suppress_stage, _code_stage)
     H, W = image.shape[-2:]
     pad = ksize // 2 + 2
-    padded = _pad_replicate(image.to(torch.uint8), pad, pad)
-    mag, sector = gradient(padded, ksize, l2, *_inside_masks(H, W, 2, image.device))
-    marked = suppress(mag, sector, low, high, *_inside_masks(H, W, 1, image.device))
-    return code(marked) if link else marked
+    padded = taps_operand(_pad_replicate(image.to(torch.uint8), pad, pad))
+    rows, cols = _inside_masks(H, W, 2, image.device)
+    mag, sector = gradient(padded, ksize, l2, rows, _float_bits(cols))
+    rows, cols = _inside_masks(H, W, 1, image.device)
+    marked = suppress(_float_bits(mag), sector, low, high, rows, _float_bits(cols))
+    return code(taps_operand(marked)) if link else marked
+
+
+def _float_bits(t: torch.Tensor) -> torch.Tensor:
+    """An int32 tensor's bits as float32, for a compiled stage to read back with
+    ``.view(torch.int32)``: torch.compile's AVX2 code loads int32 vectors through a stack copy
+    (a 9-tap int32 kernel over 24 Mpx: 93 ms, through this view 12 ms) and float32 directly."""
+    return t.view(torch.float32)
 
 
 def _round_half_even_div16(v: torch.Tensor) -> torch.Tensor:

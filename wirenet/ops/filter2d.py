@@ -346,7 +346,7 @@ def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[
         return torch.zeros(image.shape, dtype=dtype, device=image.device)
     if _float32_exact(taps):
         if kh * kw <= _COMPILE_MAX_TAPS and use_compiled(image):
-            xpad = pad_reflect101(image.to(torch.uint8), top, bottom, left, right)
+            xpad = taps_operand(pad_reflect101(image.to(torch.uint8), top, bottom, left, right))
             out = _FILTER2D_8U_COMPILED(xpad, k32.to(image.device), height, width, dtype)
             if out is not None:
                 return out
@@ -436,6 +436,18 @@ def use_compiled(image: torch.Tensor) -> bool:
         and os.environ.get("WIRENET_COMPILE", "1") != "0"
         and not torch.compiler.is_compiling()
     )
+
+
+#: torch.compile's AVX2 code reads a uint8 operand 8 bytes at a time through a stack copy (the
+#: load stalls on the copy), about 9 ms per tap over 24 Mpx where a float32 tap takes 0.5 ms;
+#: AVX-512 has masked loads. So without AVX-512 the multi-tap kernels read float32 copies.
+WIDEN_8BIT_TAPS = torch.backends.cpu.get_cpu_capability() != "AVX512"
+
+
+def taps_operand(image: torch.Tensor) -> torch.Tensor:
+    """``image`` as a compiled multi-tap kernel reads it fastest: uint8 widened to float32 (the
+    same values) where the CPU lacks AVX-512 (see :data:`WIDEN_8BIT_TAPS`), else as it is."""
+    return image.to(torch.float32) if WIDEN_8BIT_TAPS and image.dtype == torch.uint8 else image
 
 
 _FILTER2D_8U_COMPILED = CompiledKernel(_filter2d_8u_fused)

@@ -12,7 +12,8 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
-from wirenet.ops.filter2d import CompiledKernel, correlate_valid, pad_reflect101, shifted_sum, use_compiled
+from wirenet.ops.filter2d import (CompiledKernel, correlate_valid, pad_reflect101, shifted_sum, taps_operand,
+                                  use_compiled)
 
 __all__ = [
     "gaussian_blur",
@@ -327,7 +328,7 @@ def _blur_fixed_point(image: torch.Tensor, kx: tuple[int, ...], ky: tuple[int, .
     height, width = image.shape[-2:]
     rx, ry = len(kx) // 2, len(ky) // 2
     if max(len(kx), len(ky)) <= _COMPILE_MAX_KSIZE and use_compiled(image):
-        xpad = pad_reflect101(image.to(torch.uint8), ry, ry, rx, rx)
+        xpad = taps_operand(pad_reflect101(image.to(torch.uint8), ry, ry, rx, rx))
         weights = [torch.tensor(k, dtype=torch.float32) for k in (kx, ky)]
         out = _BLUR_8U_COMPILED(xpad, weights[0], weights[1], height, width, dtype)
         if out is not None:
