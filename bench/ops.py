@@ -17,6 +17,7 @@ import argparse
 import json
 import math
 import platform
+import sys
 import time
 from pathlib import Path
 
@@ -25,15 +26,18 @@ import numpy as np
 import skimage.data
 import torch
 
-from wirenet import paper
-from wirenet.camera import CameraModel
-from wirenet.ops.canny import canny
-from wirenet.ops.fft_highpass import fft_highpass
-from wirenet.ops.filter2d import emboss, sharpen
-from wirenet.ops.gaussian_blur import gaussian_blur
-from wirenet.ops.hough import hough_accumulator
-from wirenet.ops.undistort import undistort
-from wirenet.reference import fft_highpass_numpy
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
+from wirenet.camera import CameraModel  # noqa: E402
+from wirenet.ops.canny import canny  # noqa: E402
+from wirenet.ops.fft_highpass import fft_highpass  # noqa: E402
+from wirenet.ops.filter2d import emboss, sharpen  # noqa: E402
+from wirenet.ops.gaussian_blur import gaussian_blur  # noqa: E402
+from wirenet.ops.hough import hough_accumulator  # noqa: E402
+from wirenet.ops.undistort import undistort  # noqa: E402
+from wirenet.reference import fft_highpass_numpy  # noqa: E402
 
 
 def make_images(width: int, height: int, count: int, seed: int = 0) -> list[np.ndarray]:
