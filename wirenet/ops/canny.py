@@ -669,12 +669,14 @@ def _dense_stage(image: torch.Tensor, low: torch.Tensor, high: torch.Tensor, ksi
     gradient, suppress, code = stages or (_gradient_stage, _suppress_stage, _code_stage)
     H, W = image.shape[-2:]
     pad = ksize // 2 + 2
-    padded = taps_operand(_pad_replicate(image.to(torch.uint8), pad, pad))
+    # the compiled stages read their 8-bit operands fastest as float32 on some CPUs (taps_operand)
+    widen = taps_operand if stages is not None else (lambda t: t)
+    padded = widen(_pad_replicate(image.to(torch.uint8), pad, pad))
     rows, cols = _inside_masks(H, W, 2, image.device)
     mag, sector = gradient(padded, ksize, l2, rows, _float_bits(cols))
     rows, cols = _inside_masks(H, W, 1, image.device)
     marked = suppress(_float_bits(mag), sector, low, high, rows, _float_bits(cols))
-    return code(taps_operand(marked)) if link else marked
+    return code(widen(marked)) if link else marked
 
 
 def _float_bits(t: torch.Tensor) -> torch.Tensor:

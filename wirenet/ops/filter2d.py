@@ -445,9 +445,10 @@ WIDEN_8BIT_TAPS = torch.backends.cpu.get_cpu_capability() != "AVX512"
 
 
 def taps_operand(image: torch.Tensor) -> torch.Tensor:
-    """``image`` as a compiled multi-tap kernel reads it fastest: uint8 widened to float32 (the
-    same values) where the CPU lacks AVX-512 (see :data:`WIDEN_8BIT_TAPS`), else as it is."""
-    return image.to(torch.float32) if WIDEN_8BIT_TAPS and image.dtype == torch.uint8 else image
+    """``image`` as a compiled multi-tap kernel reads it fastest: on a CPU without AVX-512 (see
+    :data:`WIDEN_8BIT_TAPS`) uint8 widened to float32 (the same values), else as it is."""
+    widen = WIDEN_8BIT_TAPS and image.dtype == torch.uint8 and image.device.type == "cpu"
+    return image.to(torch.float32) if widen else image
 
 
 _FILTER2D_8U_COMPILED = CompiledKernel(_filter2d_8u_fused)
