@@ -5,7 +5,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from budget import examples
-from wirenet.ops.thin_ridge import ThinRidge, thin_ridge
+from wirenet.ops.thin_ridge import KERNEL_TAPS, ThinRidge, thin_ridge
 
 
 def _row(values):
@@ -92,18 +92,23 @@ def test_bad_input():
         thin_ridge(torch.zeros(1, 1, 4, 4), isolated_sides=0)
     with pytest.raises(ValueError, match="halo"):
         thin_ridge(torch.zeros(1, 1, 4, 4), halo=1.5)
+    with pytest.raises(ValueError, match="kernel must be one of 'laplace', 'blurred'"):
+        thin_ridge(torch.zeros(1, 1, 4, 4), kernel="gauss")
     with pytest.raises(ValueError, match="shape"):
         thin_ridge(torch.zeros(4, 4))
 
 
 def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance: float,
-                          isolated_sides: int = 2, halo: float = 0.0) -> np.ndarray:
+                          isolated_sides: int = 2, halo: float = 0.0, kernel: str = "laplace") -> np.ndarray:
     """The docstring's formula, one pixel at a time."""
     width, g = row.size, guard
-    reach = max(g, isolation)
+    reach = max(g, isolation, 4 if kernel == "blurred" else 1)
     out = np.zeros(width)
     for x in range(reach, width - reach):
-        laplace = row[x] - 0.5 * (row[x - 1] + row[x + 1])
+        if kernel == "laplace":
+            laplace = row[x] - 0.5 * (row[x - 1] + row[x + 1])
+        else:
+            laplace = (3 * row[x] - 2 * (row[x - 2] + row[x + 2]) + 0.5 * (row[x - 4] + row[x + 4])) / 4
         flanks = max(abs(row[x - g] - row[x + g]), abs(row[x - g + 1] - row[x - g]), abs(row[x + g - 1] - row[x + g]))
         right = max([abs(row[x + k] - row[x + k - 1]) for k in range(g + 1, reach + 1)], default=0.0)
         left = max([abs(row[x - k] - row[x - k + 1]) for k in range(g + 1, reach + 1)], default=0.0)
@@ -116,11 +121,43 @@ def _reference_thin_ridge(row: np.ndarray, guard: int, isolation: int, tolerance
 @settings(max_examples=examples(25))
 @given(width=st.integers(1, 40), guard=st.integers(2, 5), isolation=st.integers(0, 10),
        isolated_sides=st.sampled_from([1, 2]), tolerance=st.sampled_from([0.0, 0.5, 3.0]),
-       halo=st.sampled_from([0.0, 0.1, 0.5]), seed=st.integers(0, 2**16))
-def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, isolated_sides, tolerance, halo, seed):
+       halo=st.sampled_from([0.0, 0.1, 0.5]), kernel=st.sampled_from(["laplace", "blurred"]),
+       seed=st.integers(0, 2**16))
+def test_equals_the_formula_pixel_by_pixel(width, guard, isolation, isolated_sides, tolerance, halo, kernel, seed):
     rows = np.random.default_rng(seed).integers(0, 256, (3, width)).astype(np.float64)
     out = _both(torch.from_numpy(rows).view(1, 1, 3, width), guard=guard, isolation=isolation,
-                isolated_sides=isolated_sides, halo=halo, tolerance=tolerance)
+                isolated_sides=isolated_sides, halo=halo, tolerance=tolerance, kernel=kernel)
     for r in range(3):
-        np.testing.assert_array_equal(out[0, 0, r].numpy(), _reference_thin_ridge(
-            rows[r], guard, isolation, tolerance, isolated_sides, halo))
+        want = _reference_thin_ridge(rows[r], guard, isolation, tolerance, isolated_sides, halo, kernel)
+        if kernel == "laplace":  # the same operations in the same order
+            np.testing.assert_array_equal(out[0, 0, r].numpy(), want)
+        else:  # the taps summed in another order: float64 rounding of values up to 255
+            np.testing.assert_allclose(out[0, 0, r].numpy(), want, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=examples(25))
+@given(a=st.floats(-2.0, 2.0), b=st.floats(-5.0, 5.0), c=st.floats(0.0, 200.0), centre=st.floats(0.0, 30.0))
+def test_the_blurred_kernel_ignores_smooth_curvature(a, b, c, centre):
+    """On any quadratic profile (the crown of a rope, shading) the blurred kernel's L is 0 and
+    so is its response; the Laplacian's L is the curvature itself."""
+    x = np.arange(31, dtype=np.float64)
+    image = _row(c + b * (x - centre) + a * (x - centre) ** 2)
+    blurred = thin_ridge(image, kernel="blurred", tolerance=1e6, signed=True)
+    assert float(blurred.abs().max()) < 1e-9
+    if abs(a) > 1e-3:
+        laplace = thin_ridge(image, tolerance=1e6, signed=True)[0, 0, 0, 5:-5]
+        np.testing.assert_allclose(laplace.numpy(), np.full(21, -a), rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize("sigma, phase, gain", [(0.5, 0.0, 1.0), (0.5, 0.5, 1.7), (0.7, 0.0, 1.3), (0.7, 0.5, 2.0),
+                                               (0.9, 0.0, 1.7), (0.9, 0.5, 4.0)])
+def test_the_blurred_kernel_keeps_more_of_a_blurred_line(sigma, phase, gain):
+    """A line blurred over two pixels (a Gaussian profile of ``sigma``, ``phase`` px off a column):
+    the Laplacian one pixel out subtracts much of its height, the blurred kernel keeps it, each in
+    units of its own noise for white pixels. Measured: 1.02x for a sharp line on a column, 1.35x
+    at sigma 0.7, 1.8-4.3x between two columns."""
+    x = np.arange(41, dtype=np.float64)
+    image = _row(100 + 10 * np.exp(-((x - 20.0 - phase) ** 2) / (2 * sigma ** 2)))
+    gains = {kernel: float(thin_ridge(image, kernel=kernel).max()) / np.sqrt(sum(w * w for w in taps.values()))
+             for kernel, taps in KERNEL_TAPS.items()}
+    assert gains["blurred"] > gain * gains["laplace"]

@@ -13,11 +13,18 @@ from torch import nn
 
 from wirenet.ops._checks import check_image_batch
 
-__all__ = ["thin_ridge", "ThinRidge"]
+__all__ = ["KERNEL_TAPS", "thin_ridge", "ThinRidge"]
+
+#: The centre term ``L`` of :func:`thin_ridge` as taps ``{offset: weight}`` along x, per ``kernel``.
+KERNEL_TAPS: dict[str, dict[int, float]] = {
+    "laplace": {-1: -0.5, 0: 1.0, 1: -0.5},
+    "blurred": {-4: 0.125, -2: -0.5, 0: 0.75, 2: -0.5, 4: 0.125},
+}
 
 
 def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2,
-               halo: float = 0.0, tolerance: float | torch.Tensor = 0.0, signed: bool = False) -> torch.Tensor:
+               halo: float = 0.0, tolerance: float | torch.Tensor = 0.0, signed: bool = False,
+               kernel: str = "laplace") -> torch.Tensor:
     r"""Thin-line response along x (for near-vertical lines) of each image.
 
     .. math::
@@ -39,6 +46,18 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
     smooth shading makes ``L`` near zero. The two neighbours of a line answer with half its
     response (they look like ridges of the other polarity): take the maximum along x.
 
+    ``kernel="blurred"`` takes for ``L`` the Laplacian two pixels out less a quarter of the one four
+    pixels out, ``(3 I(x) - 2 (I(x-2) + I(x+2)) + (I(x-4) + I(x+4)) / 2) / 4``. A half-pixel
+    line through a lens whose blur has a sigma of 0.5-0.8 px, or one that falls between two
+    columns, puts a third to a half of its height on the pixels beside its centre, which the
+    Laplacian one pixel out subtracts; two pixels out it keeps all but a few per cent. A
+    Laplacian two pixels out would also answer four times as strongly to the curvature of
+    smooth shading (the crown of a rope, a cable's roundness), which is why the quarter of the
+    one four pixels out is taken off: that ``L`` is zero on any quadratic profile. For
+    independent pixels its noise is 1.09 times the image's variance (the Laplacian's: 1.5).
+    Lines three or more pixels wide answer to it and not to the Laplacian: compare the two
+    (:func:`wirenet.plumb.line_sum_look` does, along whole lines).
+
     Args:
         image: ``(B, 1, H, W)`` floating images (any scale).
         guard: distance of the flanks in pixels (>= 2).
@@ -50,9 +69,11 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
             against the ridge: a number, or one per image as a ``(B,)`` tensor. Without it, the
             largest of a dozen noisy differences would swallow a faint ridge in a noisy image.
         signed: return ``sign(L) * response`` instead (bright ridges positive).
+        kernel: ``"laplace"`` or ``"blurred"`` (see above; taps in :data:`KERNEL_TAPS`).
 
     Returns:
-        ``(B, 1, H, W)``: the response, zero in the ``max(guard, isolation)`` columns at each side.
+        ``(B, 1, H, W)``: the response, zero in the ``max(guard, isolation)`` columns at each side
+        (4 at least with ``kernel="blurred"``).
         Differentiable almost everywhere in ``image``.
 
     Example:
@@ -69,12 +90,15 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
         raise ValueError(f"guard must be an integer >= 2, got {guard}")
     if isolated_sides not in (1, 2) or isinstance(isolated_sides, bool):
         raise ValueError(f"isolated_sides must be 1 or 2, got {isolated_sides!r}")
+    if kernel not in KERNEL_TAPS:
+        raise ValueError(f"kernel must be one of {', '.join(map(repr, KERNEL_TAPS))}, got {kernel!r}")
     if not 0 <= halo <= 1:
         raise ValueError(f"halo must be a share between 0 and 1, got {halo}")
     width = image.shape[-1]
     out = torch.zeros_like(image)
     g = guard
-    reach = max(g, int(isolation))
+    taps = KERNEL_TAPS[kernel]
+    reach = max(g, int(isolation), max(taps))
     if width <= 2 * reach:
         return out
     n = width - 2 * reach
@@ -82,7 +106,10 @@ def thin_ridge(image: torch.Tensor, *, guard: int = 3, isolation: int = 0, isola
     def at(offset: int) -> torch.Tensor:  # I(x + offset) over the interior columns
         return image[..., reach + offset:reach + offset + n]
 
-    laplace = at(0) - 0.5 * (at(-1) + at(1))
+    if kernel == "laplace":
+        laplace = at(0) - 0.5 * (at(-1) + at(1))
+    else:
+        laplace = 0.75 * at(0) - 0.5 * (at(-2) + at(2)) + 0.125 * (at(-4) + at(4))
     # Every flank and surround term is a step |I(j + 1) - I(j)|: the flank steps at j = x - g and
     # x + g - 1, the surround on the left at j = x - reach .. x - g - 1 and on the right at
     # j = x + g .. x + reach - 1. Each surround is a window of one running maximum over the
@@ -122,11 +149,11 @@ class ThinRidge(nn.Module):
     """
 
     def __init__(self, *, guard: int = 3, isolation: int = 0, isolated_sides: int = 2, halo: float = 0.0,
-                 tolerance: float = 0.0, signed: bool = False) -> None:
+                 tolerance: float = 0.0, signed: bool = False, kernel: str = "laplace") -> None:
         super().__init__()
         self.guard, self.isolation, self.isolated_sides, self.halo = guard, isolation, isolated_sides, halo
-        self.tolerance, self.signed = tolerance, signed
+        self.tolerance, self.signed, self.kernel = tolerance, signed, kernel
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         return thin_ridge(image, guard=self.guard, isolation=self.isolation, isolated_sides=self.isolated_sides,
-                          halo=self.halo, tolerance=self.tolerance, signed=self.signed)
+                          halo=self.halo, tolerance=self.tolerance, signed=self.signed, kernel=self.kernel)
