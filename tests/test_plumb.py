@@ -276,18 +276,27 @@ TURNING = PlumbParams(line_sign_changes=1)
 def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
     """A specular wire is brighter than the wall where it catches the light and darker lower down:
     +3 grey levels x pixels over the top 55 % of the height, -3 below. Its signed sum nearly
-    cancels (with one sign all the way down, the default, under half the z it reaches with one
-    change of sign allowed); with it, the wire stands out as clearly as a wire of one sign."""
+    cancels: with one sign all the way down (the default) and the Laplacian, under half the z it
+    reaches with one change of sign allowed (measured 0.28-0.41); with it, the wire stands out as
+    clearly as a wire of one sign. The blurred kernel's one-sign line reaches 0.41-0.53 of it,
+    tilted through the wire above and through its side lobe two pixels out below, and is placed
+    on the wire as turned (:func:`~wirenet.plumb._placed_as_turned`)."""
     rng = np.random.default_rng(seed)
     image = 100 + 3 * rng.standard_normal((600, 800))
     image[:330, 400] += 3.0
     image[330:, 400] -= 3.0
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
-    one_sign = line_sum_look(blocks, height=600)
-    look = line_sum_look(blocks, height=600, params=TURNING)
+    laplace = PlumbParams(line_kernel="laplace")
+    one_sign = line_sum_look(blocks, height=600, params=laplace)
+    look = line_sum_look(blocks, height=600, params=dataclasses.replace(laplace, line_sign_changes=1))
     assert bool(look["found"][0]) and bool(look["sign_changed"][0]) and abs(float(look["x"][0]) - 400) < 0.3
     assert float(one_sign["z"][0]) < 0.5 * float(look["z"][0])
     assert float(look["z"][0]) >= 1.5 * TURNING.line_changed_z_min
+    look = line_sum_look(blocks, height=600, params=TURNING)
+    assert bool(look["found"][0]) and bool(look["sign_changed"][0]) and abs(float(look["x"][0]) - 400) < 0.3
+    assert float(look["z"][0]) >= 1.5 * TURNING.line_changed_z_min
+    default = line_sum_look(blocks, height=600)
+    assert bool(default["found"][0]) and abs(float(default["x"][0]) - 400) < 0.3
     # the same wire of one sign: the change of sign costs it nothing
     image[330:, 400] += 6.0
     plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600, params=TURNING)
@@ -296,30 +305,34 @@ def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
     assert abs(float(plain["x"][0]) - float(plain_one_sign["x"][0])) < 1e-3
 
 
+@pytest.mark.parametrize("kernel", ["laplace", "blurred"])
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_a_wire_bright_above_and_dark_below_is_placed_on_the_wire(seed):
+def test_a_wire_bright_above_and_dark_below_is_placed_on_the_wire(seed, kernel):
     """+4 grey levels x pixels over the top 60 % of the height, -4 below: one sign all the way down
     still finds the line, but places it a pixel off (tilted through the dark part's side lobe);
     the line with one change of sign places it, and the decision stays one sign's."""
     from wirenet.plumb import _block_size, _line_sum_look
+
+    params = PlumbParams(line_kernel=kernel)
 
     rng = np.random.default_rng(seed)
     image = 100 + 3 * rng.standard_normal((600, 800))
     image[:360, 400] += 4.0
     image[360:, 400] -= 4.0
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
-    one_sign = _line_sum_look(blocks, 600, None, PlumbParams(), _block_size(800, PlumbParams()))
-    look = line_sum_look(blocks, height=600)
+    one_sign = _line_sum_look(blocks, 600, None, params, _block_size(800, params))
+    look = line_sum_look(blocks, height=600, params=params)
     assert bool(one_sign["found"][0]) and abs(float(one_sign["x"][0]) - 400) > 0.8
     assert bool(look["found"][0]) and abs(float(look["x"][0]) - 400) < 0.1
     assert float(look["z"][0]) == float(one_sign["z"][0]) and not bool(look["sign_changed"][0])
     # through the whole detector too (its votes turned off), and a wire of one sign is not moved
-    whole = plumb_line(torch.from_numpy(image).float()[None, None], None, params=PlumbParams(z_min=math.inf))
+    whole = plumb_line(torch.from_numpy(image).float()[None, None], None,
+                       params=dataclasses.replace(params, z_min=math.inf))
     assert bool(whole["found"][0]) and abs(float(whole["x"][0]) - 400) < 0.1
     image[360:, 400] += 8.0
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
-    plain = _line_sum_look(blocks, 600, None, PlumbParams(), _block_size(800, PlumbParams()))
-    assert float(line_sum_look(blocks, height=600)["x"][0]) == float(plain["x"][0])
+    plain = _line_sum_look(blocks, 600, None, params, _block_size(800, params))
+    assert float(line_sum_look(blocks, height=600, params=params)["x"][0]) == float(plain["x"][0])
 
 
 def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
@@ -552,6 +565,33 @@ def test_line_sign_changes_must_be_zero_or_one(bad):
         PlumbParams(line_sign_changes=bad)
 
 
+def test_bad_line_kernel_and_narrowness():
+    with pytest.raises(ValueError, match="line_kernel must be one of 'laplace', 'blurred', 'both', got 'gauss'"):
+        PlumbParams(line_kernel="gauss")
+    with pytest.raises(ValueError, match="line_narrowness must be a share between 0 and 1, got 1.5"):
+        PlumbParams(line_narrowness=1.5)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_band_three_pixels_wide_is_not_a_wire(seed):
+    """A faint band three pixels wide (4 grey levels) gives the blurred kernel its whole height
+    and the Laplacian nothing at its centre: with ``line_narrowness`` it is passed over for the
+    fainter wire beside it (z 21-24); without, it is taken (z 45-50). (The Laplacian answers at
+    the band's border where its step is within the noise tolerance: at z 39 in seed 2, over the
+    wire, as the releases before the blurred kernel did.)"""
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    image[:, 299:302] += 4.0
+    image[:, 520] += 2.0
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    blurred = PlumbParams(line_kernel="blurred")
+    look = line_sum_look(blocks, height=600, params=blurred)
+    assert bool(look["found"][0]) and abs(float(look["x"][0]) - 520) < 0.3
+    wide = line_sum_look(blocks, height=600, params=dataclasses.replace(blurred, line_narrowness=0.0))
+    assert bool(wide["found"][0]) and abs(float(wide["x"][0]) - 300) < 0.3
+    assert float(wide["z"][0]) > 1.5 * float(look["z"][0])
+
+
 @pytest.mark.parametrize("turns", [False, True])
 def test_gradient_of_the_line_sum_look_x_reaches_the_image(turns):
     """The second look's x (sign changes allowed) is differentiable in the image: brightening the
@@ -607,7 +647,7 @@ def test_a_frame_mostly_clipped_to_black_measures_lines_against_the_rest(seed):
 
 
 def _reference_line_spread(camera: CameraModel | None, width: int, height: int, frames: int,
-                           seed: int) -> torch.Tensor:
+                           seed: int, kernel: str = "laplace") -> torch.Tensor:
     """The spread of the second look's line sums over frames of white noise, measured: ``(T, W)``,
     in units of the response's own spread (what ``_line_noise`` predicts)."""
     params = PlumbParams()
@@ -619,7 +659,7 @@ def _reference_line_spread(camera: CameraModel | None, width: int, height: int, 
         y = 100 + torch.randn(batch, 1, height // block, width, generator=generator)
         steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
         response = _ridge_response(y, params, tolerance=params.line_tolerance * 1.4826 * steps.median(dim=1).values,
-                                   signed=True)
+                                   signed=True, kernel=kernel)
         response = response / response[..., 10:-10].std(dim=(1, 2, 3), keepdim=True)
         rectified = torch.nn.functional.grid_sample(response, grid.expand(batch, -1, -1, -1), align_corners=True)
         sums = _line_sums(rectified[:, 0], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt, groups=1)
@@ -627,65 +667,83 @@ def _reference_line_spread(camera: CameraModel | None, width: int, height: int, 
     return (total / (frames // batch * batch)).sqrt().float()
 
 
+@pytest.mark.parametrize("kernel", ["laplace", "blurred"])
 @pytest.mark.parametrize("view", ["LtoL", "RtoR", None])
-def test_each_line_noise_is_the_spread_of_its_sum_over_noise(view):
+def test_each_line_noise_is_the_spread_of_its_sum_over_noise(view, kernel):
     """The predicted spread of every line's sum equals the one measured over 200 frames of white
     noise, within the measurement's own error (5 % per line at 200 frames; measured: medians of the
     ratio 0.995-0.997, 1st and 99th percentiles 0.87-0.88 and 1.11-1.12): lines read between pixel
-    columns have less noise than lines along them (2.3x between the extremes with a camera)."""
+    columns have less noise than lines along them (2.3x between the extremes with a camera; 1.46x
+    with the blurred kernel, whose taps two pixels apart average fewer anticorrelated neighbours)."""
     width, height = 400, 300
     camera = None if view is None else view_camera(view).for_image(width, height)
-    predicted = _line_noise(camera, height, width, _block_size(width, PlumbParams()), PlumbParams().max_tilt)
-    measured = _reference_line_spread(camera, width, height, frames=200, seed=7)
+    predicted = _line_noise(camera, height, width, _block_size(width, PlumbParams()), PlumbParams().max_tilt, kernel)
+    measured = _reference_line_spread(camera, width, height, frames=200, seed=7, kernel=kernel)
     inner = (slice(None), slice(12, width - 12))  # the look leaves its edge columns out
     ratio = (measured / predicted)[inner].numpy()
     assert 0.98 < np.median(ratio) < 1.02
     assert 0.85 < np.percentile(ratio, 1) and np.percentile(ratio, 99) < 1.15
-    if view is not None:
-        assert float(predicted[inner].max() / predicted[inner].min()) > 2
+    if view is not None:  # measured: 2.28-2.30x with the Laplacian, 1.46x with the blurred kernel
+        assert float(predicted[inner].max() / predicted[inner].min()) > (2 if kernel == "laplace" else 1.3)
 
 
 def test_a_noise_line_along_pixel_columns_is_not_a_wire():
     """Twin seed 2024, LtoL session 3, frame 51 has no wire. Its noise happens to make a ridge of
     0.36 grey levels down pixel column 1933, 46 px from the principal point, where undistortion
     barely moves a column: against the frame's other lines, which all read between pixel columns
-    somewhere, that line stands out by z 14.9, over the bar of 14. Each line in units of its own
-    noise, it stands out by 3.7: below ``line_noise_z_min``, so no wire."""
+    somewhere, that line stands out by z 14.9 in the Laplacian, over the bar of 14. Each line in
+    units of its own noise, it stands out by 3.7: below ``line_noise_z_min``, so no wire. The
+    blurred kernel's lines differ less in noise (1.46x, not 2.3x): there it does not stand out."""
     image, truth = render_frame("LtoL", 3, 51, seed=2024)
     assert not truth["has_wire"]
     ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])  # as the twin writes it
     blocks = row_blocks(torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None])
     camera = view_camera("LtoL")
-    look = line_sum_look(blocks, height=3000, camera=camera)
-    assert float(look["z"][0]) >= PlumbParams().line_z_min and abs(float(look["x"][0]) - 1933) < 1
+    laplace = PlumbParams(line_kernel="laplace")
+    look = line_sum_look(blocks, height=3000, camera=camera, params=laplace)
+    assert float(look["z"][0]) >= laplace.line_z_min and abs(float(look["x"][0]) - 1933) < 1
     assert float(look["noise_z"][0]) < 5 and not bool(look["found"][0])
-    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
-    unchecked = line_sum_look(blocks, height=3000, camera=camera, params=PlumbParams(line_noise_z_min=None))
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=laplace)["found"][0])
+    unchecked = line_sum_look(blocks, height=3000, camera=camera,
+                              params=dataclasses.replace(laplace, line_noise_z_min=None))
     assert bool(unchecked["found"][0]) and torch.isnan(unchecked["noise_z"]).all()
+    blurred = line_sum_look(blocks, height=3000, camera=camera, params=PlumbParams(line_kernel="blurred"))
+    assert float(blurred["z"][0]) < PlumbParams().line_z_min and not bool(blurred["found"][0])
+    assert not bool(line_sum_look(blocks, height=3000, camera=camera)["found"][0])  # both kernels
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
 
 
+@pytest.mark.parametrize("kernel", ["laplace", "blurred"])
 @pytest.mark.parametrize("seed", [0, 1])
-def test_a_faint_wire_stands_out_against_its_own_noise_too(seed):
+def test_a_faint_wire_stands_out_against_its_own_noise_too(seed, kernel):
     """The faint wire of the second look's tests clears both bars; asked for an impossible
     ``line_noise_z_min``, the look reports it as not found, with the same line and z."""
     blocks = row_blocks(_faint_line(4.0, seed=seed))
-    look = line_sum_look(blocks, height=600)
+    params = PlumbParams(line_kernel=kernel)
+    look = line_sum_look(blocks, height=600, params=params)
     assert bool(look["found"][0]) and float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min
-    strict = line_sum_look(blocks, height=600, params=PlumbParams(line_noise_z_min=1e9))
+    strict = line_sum_look(blocks, height=600, params=dataclasses.replace(params, line_noise_z_min=1e9))
     assert not bool(strict["found"][0]) and bool(strict["stands_out"][0])
     assert all(torch.equal(look[k], strict[k]) for k in ("x", "z"))
 
 
 def test_the_noise_check_is_the_reported_lines():
     """Twin seed 4242, LtoR session 3, frame 402: a wire of 0.2 grey levels on average, bright above
-    and dark below. Its one-sign line (z 18.0) is plumb, 1 px off, and just fails the noise check
-    (7.98); the line placed as turned, 0.03 px off, stands out in its own noise by 18.6: found there."""
+    and dark below. In the Laplacian, its one-sign line (z 18.0) is plumb, 1 px off, and just fails
+    the noise check (7.98); the line placed as turned, 0.03 px off, stands out in its own noise by
+    18.6: found there. A rope runs beside it, so in the blurred kernel its line is less narrow
+    than a wire's (0.24, ``line_narrowness`` asks 0.3): that look alone reports no line rather
+    than a wrong one (0.2 would take it, 0.04 px off); the default, both looks, takes the Laplacian's."""
     image, truth = render_frame("LtoR", 3, 402, seed=4242)
     ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
     blocks = row_blocks(torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None])
     camera = view_camera("LtoR")
-    look = line_sum_look(blocks, height=3000, camera=camera)
-    assert bool(look["found"][0]) and abs(float(look["x"][0]) - truth["x"]) < 0.1
-    assert float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min
-    raw = _line_sum_look(blocks.float(), 3000, camera.for_image(4000, 3000), PlumbParams(), 16)
+    laplace = PlumbParams(line_kernel="laplace")
+    blurred = PlumbParams(line_kernel="blurred")
+    for params in (laplace, dataclasses.replace(blurred, line_narrowness=0.2), PlumbParams()):
+        look = line_sum_look(blocks, height=3000, camera=camera, params=params)
+        assert bool(look["found"][0]) and abs(float(look["x"][0]) - truth["x"]) < 0.1
+        assert float(look["noise_z"][0]) >= params.line_noise_z_min
+    assert not bool(line_sum_look(blocks, height=3000, camera=camera, params=blurred)["found"][0])
+    raw = _line_sum_look(blocks.float(), 3000, camera.for_image(4000, 3000), laplace, 16)
     assert bool(raw["stands_out"][0]) and not bool(raw["found"][0]) and abs(float(raw["x"][0]) - truth["x"]) > 0.8

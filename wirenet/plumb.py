@@ -55,7 +55,7 @@ from torch import nn
 from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
-from wirenet.ops.thin_ridge import thin_ridge
+from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
 __all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "line_sum_look", "PlumbLineDetector",
            "detect_plumb"]
@@ -128,6 +128,26 @@ class PlumbParams:
             the walls and 2 more of 246 on the twin, and on fresh sets (320 twin frames without
             a wire, 96 with, 192 walls) 8 more of 192 wires and no other detection.
             ``None``: no second look.
+        line_kernel: the second look's response: ``"laplace"`` (the votes' kernel; the only one
+            before), ``"blurred"`` (:func:`~wirenet.ops.thin_ridge.thin_ridge`'s kernel that keeps
+            a line blurred over two pixels and ignores smooth curvature), or ``"both"``: each
+            kernel's look, and the line that clears its bar by most. The wire, about half a pixel
+            wide behind a lens blur of 0.5-0.8 px, puts a third to a half of its height on the
+            pixels beside its centre, which the Laplacian subtracts: on the frames the votes miss
+            (twin seeds 4242, 9, 90210, 2027 and 11-13, mostly session 3) the blurred kernel
+            raised the wire's z 1.3-1.6x (e.g. 10.5 -> 17.3, 13.8 -> 20.4, 28.9 -> 38.0). On walls
+            whose grain is a few pixels across (gravel, brick) it is the Laplacian that sees a
+            sharp wire (README, "The second look's kernel"). ``line_z_min`` and
+            ``line_noise_z_min`` are each look's. A Laplacian two pixels out, tried first, raised
+            the wires as much but also the crowns of ropes (z 14-17 on 4 of 800 frames without a wire).
+        line_narrowness: with the blurred kernel, the line's sum in the Laplacian over its sum in
+            the blurred kernel (each row read on the line, each band in the sign the line gave it,
+            in grey levels) must be at least this, for a line that reaches its bar. A wire's is
+            0.36-0.75 (5th percentile to maximum, lines of z 14 and more); a line three or more
+            pixels wide gives the blurred kernel its height and the Laplacian little (the
+            strands of a rope and the gaps between them: 0.0-0.2 on the LtoR ropes of 800 twin
+            frames without a wire, where they reach z 87 in the blurred kernel). Wires that run
+            beside a rope can fall below it (0.24 and less: 4 of 71 such lines). 0: not asked.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
@@ -192,6 +212,8 @@ class PlumbParams:
     window_support_min: float = 0.03
     line_z_min: float | None = 14.0
     line_tolerance: float = 3.0
+    line_kernel: str = "both"
+    line_narrowness: float = 0.3
     line_quarter_share: float = 0.8
     line_top_share: float = 0.7
     line_sign_changes: int = 0
@@ -206,6 +228,11 @@ class PlumbParams:
             raise ValueError(f"subpixel must be 'gaussian' or 'parabola', got {self.subpixel!r}")
         if self.line_sign_changes not in (0, 1) or isinstance(self.line_sign_changes, bool):
             raise ValueError(f"line_sign_changes must be 0 or 1, got {self.line_sign_changes!r}")
+        if self.line_kernel not in (*KERNEL_TAPS, "both"):
+            raise ValueError(f"line_kernel must be one of {', '.join(map(repr, (*KERNEL_TAPS, 'both')))}, "
+                             f"got {self.line_kernel!r}")
+        if not 0 <= self.line_narrowness <= 1:
+            raise ValueError(f"line_narrowness must be a share between 0 and 1, got {self.line_narrowness!r}")
 
 
 @lru_cache(maxsize=16)
@@ -288,13 +315,14 @@ def _isolation(width: int, params: PlumbParams) -> int:
     return max(params.guard + 1, round(params.isolation * width / 4000)) if params.isolation else 0
 
 
-def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, signed: bool = False) -> torch.Tensor:
+def _ridge_response(means: torch.Tensor, params: PlumbParams, *, tolerance=0.0, signed: bool = False,
+                    kernel: str = "laplace") -> torch.Tensor:
     """:func:`~wirenet.ops.thin_ridge.thin_ridge` of row blocks with the detector's guard and isolation."""
     isolation = _isolation(means.shape[-1], params)
     # one quiet side only where the surround is 3 px or more: narrower, it adds clutter and no wires
     sides = params.isolated_sides if isolation - params.guard >= 3 else 2
     return thin_ridge(means, guard=params.guard, isolation=isolation, isolated_sides=sides,
-                      halo=params.halo if sides == 1 else 0.0, tolerance=tolerance, signed=signed)
+                      halo=params.halo if sides == 1 else 0.0, tolerance=tolerance, signed=signed, kernel=kernel)
 
 
 def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
@@ -478,6 +506,17 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
                  block: int) -> dict[str, torch.Tensor]:
     """:func:`_line_sum_look`, and where it finds a line with one sign all the way down (the
     default), that line placed by :func:`_placed_as_turned`."""
+    if params.line_kernel == "both":
+        # Each kernel's look, and per image the line that clears its bar by most: the blurred
+        # kernel sees a wire spread over two pixels, the Laplacian a sharp one on a wall whose
+        # grain is a few pixels across (README, "The second look's kernel").
+        looks = [_second_look(y, height, camera, dataclasses.replace(params, line_kernel=kernel), block)
+                 for kernel in ("laplace", "blurred")]
+        margins = torch.stack([torch.where(look["found"], look["z"] - torch.where(
+            look["sign_changed"], params.line_changed_z_min, params.line_z_min), torch.full_like(look["z"], -math.inf))
+            for look in looks])
+        take = margins.argmax(dim=0)  # the Laplacian's where neither finds a line
+        return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
     look = _line_sum_look(y, height, camera, params, block)
     if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
         look = _placed_as_turned(look, y, height, camera, params, block)
@@ -665,7 +704,8 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
 
 
 @lru_cache(maxsize=16)
-def _line_noise(camera: CameraModel | None, height: int, width: int, block: int, max_tilt: float) -> torch.Tensor:
+def _line_noise(camera: CameraModel | None, height: int, width: int, block: int, max_tilt: float,
+                kernel: str = "laplace") -> torch.Tensor:
     """``(T, W)`` float32: the standard deviation of each line's sum in :func:`_line_sum_look`
     when its response is a wall's noise, in units of the response's own.
 
@@ -687,6 +727,8 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
     Per band tilt and phase, these add up along the lines like the sums. Rows count as equally
     noisy. ``tests/test_plumb.py`` measures the prediction against 200 frames of noise.
     """
+    centre_taps = KERNEL_TAPS[kernel]
+    margin = max(centre_taps)  # columns of margin each side of a row's weights: the response's reach
     uu, block_row, rows = _rectified_sources(camera, height, width, block)
     blocks = block_row.shape[0]
     u, b_row = torch.from_numpy(uu), torch.from_numpy(block_row)  # float64: exact floors
@@ -722,9 +764,9 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
         border = torch.nonzero(~within[1:] & within[:-1], as_tuple=True)[0] + 1
         lone = ~within & ~torch.nn.functional.pad(within[:-1], (1, 0))  # a band of one row
         step = torch.where(within[:, None], anchor[1:] - anchor[:-1], torch.zeros_like(anchor[1:]))
-        slots = torch.arange(taps + 2)[None, None, :] - step[..., None]  # row i's slots in row i + 1's kernel
-        aligned = (slots >= 0) & (slots <= taps + 1)
-        slots = slots.clamp(0, taps + 1)
+        slots = torch.arange(taps + 2 * margin)[None, None, :] - step[..., None]  # row i's slots in row i + 1's kernel
+        aligned = (slots >= 0) & (slots <= taps + 2 * margin - 1)
+        slots = slots.clamp(0, taps + 2 * margin - 1)
         # the raw columns under the three rectified columns a row may read, and their shares
         reads = []
         for a in range(3):
@@ -735,25 +777,44 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
             for e, share in ((0, 1 - frac), (1, frac)):
                 raw = col0 + e
                 ok = valid & (raw >= 0) & (raw <= width - 1)
-                reads.append((a, ((raw - anchor).clamp(0, taps - 1) + 1)[..., None], (share * ok)[..., None]))
+                reads.append((a, ((raw - anchor).clamp(0, taps - 1) + margin)[..., None], (share * ok)[..., None]))
         for phase, weights in enumerate(((1 - f2, f2, torch.zeros_like(f2)), (0.5 * (1 - f2), torch.full_like(f2, 0.5), 0.5 * f2))):
-            kernel = torch.zeros(blocks, width, taps + 2)  # one column of margin each side
+            weights_w = torch.zeros(blocks, width, taps + 2 * margin)
             for a, slot, share in reads:
-                kernel.scatter_add_(2, slot, weights[a][..., None] * share)
-            lap = kernel.clone()  # the kernel as seen by Laplacian noise: L * w
-            lap[..., 1:] -= 0.5 * kernel[..., :-1]
-            lap[..., :-1] -= 0.5 * kernel[..., 1:]
+                weights_w.scatter_add_(2, slot, weights[a][..., None] * share)
+            lap = torch.zeros_like(weights_w)  # the weights as seen by the response's noise: L * w
+            for offset, weight in centre_taps.items():
+                if offset >= 0:
+                    lap[..., offset:] += weight * weights_w[..., :weights_w.shape[-1] - offset]
+                else:
+                    lap[..., :offset] += weight * weights_w[..., -offset:]
             variance = (lap * lap).sum(-1) * vertical_var
             # a raw row read by two neighbouring rows of the frame: their covariance, kernels aligned on raw columns
             inner = (lap[:-1] * lap[1:].gather(2, slots) * aligned).sum(-1)
             inner[border] = inner[border - 1]
             inner[lone] = 0
             variance[:-1] += 2 * shared * inner
-            variance /= 1.5  # in units of the response's own variance: Laplacian noise has 1.5x its input's
+            variance /= sum(w * w for w in centre_taps.values())  # in units of the response's own variance
             band_var[k, phase] = torch.zeros(nbands, width).index_add_(0, band, variance)
     phases = torch.nn.functional.pad(band_var, (geometry.pad, geometry.pad))
     line_var = _sum_along_lines(phases, geometry, 1, width)[:, 0]  # (T, W)
     return line_var.clamp_min(1e-12).sqrt()
+
+
+def _sum_along(image: torch.Tensor, b: torch.Tensor, at: torch.Tensor, weight: torch.Tensor) -> torch.Tensor:
+    """``(N,)``: the sums over rows of ``image[b[n], r, at[n, r]]`` ``(B, R, W)``, read between columns by
+    linear interpolation (0 outside), times ``weight`` ``(N, R)``."""
+    width = image.shape[-1]
+    low = torch.floor(at)
+    frac = (at - low).to(image.dtype)
+    low = low.long()
+    rows = torch.arange(at.shape[1], device=at.device)[None, :]
+
+    def read(col: torch.Tensor) -> torch.Tensor:
+        inside = (col >= 0) & (col < width)
+        return image[b[:, None], rows, col.clamp(0, width - 1)] * inside
+
+    return ((read(low) * (1 - frac) + read(low + 1) * frac) * weight).sum(dim=1)
 
 
 def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
@@ -789,7 +850,9 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
     along the height; ``sign_changed`` says whether the line taken changes its sign once down the
     height (see :class:`PlumbParams`, ``line_sign_changes``); ``amplitude`` is the line's mean
-    response along it, in grey levels of the block means.
+    response along it, in grey levels of the block means; ``noise_z`` its z with each line in
+    units of its own noise (``line_noise_z_min``; NaN where the check is off, or where no line of
+    the batch stood out: the lines' noise is then not predicted for nothing).
 
     :func:`plumb_line_from_blocks` runs it on the frames its votes miss (see
     :class:`PlumbParams`, ``line_z_min``); this is for callers that order the looks themselves
@@ -846,18 +909,29 @@ def _line_profile_scale(strength: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
 def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
                    block: int) -> dict[str, torch.Tensor]:
     """The second look: the signed thin-ridge response, rectified, summed along every line."""
+    if params.line_kernel not in KERNEL_TAPS:
+        raise ValueError(f"one look takes one kernel, got line_kernel={params.line_kernel!r}")
     batch, _, blocks, width = y.shape
     device = y.device
     steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
     step_noise = 1.4826 * _row_median(steps)
-    response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True)
     isolation = _isolation(width, params)
-    laplace = y[:, 0, :, 1:-1] - 0.5 * (y[:, 0, :, :-2] + y[:, 0, :, 2:])
-    noise = 1.4826 * _row_median(laplace.abs().flatten(1)).clamp_min(1e-3)
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
-    rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
-                                                grid.expand(batch, -1, -1, -1), mode="bilinear",
-                                                padding_mode="zeros", align_corners=True)[:, 0]
+
+    def rectified_response(kernel: str) -> tuple[torch.Tensor, torch.Tensor]:
+        """The signed response in units of the frame's noise in its Laplacian, rectified; and that noise."""
+        response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True,
+                                   kernel=kernel)
+        taps = KERNEL_TAPS[kernel]
+        reach = max(taps)
+        laplace = sum(w * y[:, 0, :, reach + o:y.shape[-1] - reach + o] for o, w in taps.items())
+        noise = 1.4826 * _row_median(laplace.abs().flatten(1)).clamp_min(1e-3)
+        rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
+                                                    grid.expand(batch, -1, -1, -1), mode="bilinear",
+                                                    padding_mode="zeros", align_corners=True)[:, 0]
+        return rectified, noise
+
+    rectified, noise = rectified_response(params.line_kernel)
     y_mid = (height - 1) / 2
     # the sign may change at a border between eighths of the height: sums by eighth where it may
     lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt,
@@ -913,6 +987,21 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     # A line with its sign changed is one of several tried per x0, so noise reaches higher on it:
     # it has its own bar, and the line taken is the one that clears its bar by most.
     bar = torch.where(changed.bool(), params.line_changed_z_min, params.line_z_min).to(z_all.dtype)
+    if params.line_kernel != "laplace" and params.line_narrowness > 0:
+        # As narrow as a wire: the same line in the Laplacian keeps a share of its sum that a line
+        # three or more pixels wide (a rope's strand, the gap between two) does not. Asked of the
+        # lines that reach the bar (a few per frame), each summed along its rows directly.
+        reaching = along_all & peak & (z_all >= bar)
+        if bool(reaching.any()):
+            narrow, narrow_noise = rectified_response("laplace")
+            b, x0 = torch.nonzero(reaching, as_tuple=True)
+            row_band = _line_geometry(rows_v, y_mid=y_mid, max_tilt=params.max_tilt).band
+            row_sign = signs[b[:, None], row_band[None, :], x0[:, None]]  # (N, R): each band in the line's sign
+            at = x0[:, None] + tilts[best_tilt[b, x0]][:, None] * (rows_v[None, :] - y_mid)  # (N, R)
+            ratio = (_sum_along(narrow.detach(), b, at, row_sign) * narrow_noise[b]
+                     / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
+            along_all = along_all.clone()
+            along_all[b, x0] = ratio >= params.line_narrowness
     margin = torch.where(along_all & peak, z_all - bar, torch.full_like(z_all, -math.inf))
     along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
@@ -933,11 +1022,12 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     found = (best_margin >= 0) & along & torch.isfinite(x)
     stands_out = found.clone()  # before the noise check: the line that _placed_as_turned may move
     noise_z = torch.full_like(z, float("nan"))
-    if params.line_noise_z_min is not None:
+    if params.line_noise_z_min is not None and bool(found.any()):
         # The same line against the frame's lines each in units of its own noise (lines differ
         # in noise by up to ~2.4x, see _line_noise): a noise line along pixel columns must not
         # pass for a wire by standing out against lines that read between them.
-        scale = _line_noise(camera, height, width, block, params.max_tilt).to(device=device, dtype=scores.dtype)
+        scale = _line_noise(camera, height, width, block, params.max_tilt,
+                            params.line_kernel).to(device=device, dtype=scores.dtype)
         own = scores.detach() / scale
         own_median, own_spread = _line_profile_scale(own.max(dim=2).values[..., edge:width - edge].flatten(0, 1))
         own_median, own_spread = own_median.view(changes, batch), own_spread.view(changes, batch)
