@@ -147,7 +147,7 @@ class PlumbParams:
             pixels wide gives the blurred kernel its height and the Laplacian little (the
             strands of a rope and the gaps between them: 0.0-0.2 on the LtoR ropes of 800 twin
             frames without a wire, where they reach z 87 in the blurred kernel). Wires that run
-            beside a rope can fall below it (0.24 and less: 4 of 71 such lines). 0: not asked.
+            beside a rope can fall below it (3 of the 71 wires' lines of z 14 and more). 0: not asked.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
