@@ -139,7 +139,8 @@ class PlumbParams:
             whose grain is a few pixels across (gravel, brick) it is the Laplacian that sees a
             sharp wire (README, "The second look's kernel"). ``line_z_min`` and
             ``line_noise_z_min`` are each look's. A Laplacian two pixels out, tried first, raised
-            the wires as much but also the crowns of ropes (z 14-17 on 4 of 800 frames without a wire).
+            the wires as much but also smooth bumps in the shading of ropes (z 14-17 on 4 of 800
+            frames without a wire).
         line_narrowness: with the blurred kernel, the line's sum in the Laplacian over its sum in
             the blurred kernel (each row read on the line, each band in the sign the line gave it,
             in grey levels) must be at least this, for a line that reaches its bar. A wire's is
@@ -919,13 +920,14 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
 
     def rectified_response(kernel: str) -> tuple[torch.Tensor, torch.Tensor]:
-        """The signed response in units of the frame's noise in its Laplacian, rectified; and that noise."""
+        """The signed response in units of the frame's noise in the kernel's centre term ``L``,
+        rectified; and that noise."""
         response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True,
                                    kernel=kernel)
         taps = KERNEL_TAPS[kernel]
         reach = max(taps)
-        laplace = sum(w * y[:, 0, :, reach + o:y.shape[-1] - reach + o] for o, w in taps.items())
-        noise = 1.4826 * _row_median(laplace.abs().flatten(1)).clamp_min(1e-3)
+        centre = sum(w * y[:, 0, :, reach + o:y.shape[-1] - reach + o] for o, w in taps.items())
+        noise = 1.4826 * _row_median(centre.abs().flatten(1)).clamp_min(1e-3)
         rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
                                                     grid.expand(batch, -1, -1, -1), mode="bilinear",
                                                     padding_mode="zeros", align_corners=True)[:, 0]
