@@ -565,6 +565,28 @@ def test_line_sign_changes_must_be_zero_or_one(bad):
         PlumbParams(line_sign_changes=bad)
 
 
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_both_kernels_take_the_line_that_clears_its_bar_by_most(seed):
+    """The default second look is each kernel's look, and per image the found line with the larger
+    margin over its bar: on the band-and-wire scene below, the blurred kernel takes the wire and the
+    Laplacian, in seed 2, the band's border (as the releases before it did); a frame with nothing
+    found reports the Laplacian's line."""
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    image[:, 299:302] += 4.0
+    image[:, 520] += 2.0
+    blank = 100 + 3 * rng.standard_normal((600, 800))
+    blocks = row_blocks(torch.from_numpy(np.stack([image, blank])).float()[:, None])
+    looks = {k: line_sum_look(blocks, height=600, params=PlumbParams(line_kernel=k)) for k in ("laplace", "blurred")}
+    both = line_sum_look(blocks, height=600)
+    bar = PlumbParams().line_z_min
+    margin = {k: float(look["z"][0]) - bar if bool(look["found"][0]) else -math.inf for k, look in looks.items()}
+    best = looks[max(margin, key=margin.get)]
+    assert bool(both["found"][0]) and float(both["x"][0]) == float(best["x"][0])
+    assert float(both["z"][0]) == float(best["z"][0])
+    assert not bool(both["found"][1]) and float(both["z"][1]) == float(looks["laplace"]["z"][1])
+
+
 def test_bad_line_kernel_and_narrowness():
     with pytest.raises(ValueError, match="line_kernel must be one of 'laplace', 'blurred', 'both', got 'gauss'"):
         PlumbParams(line_kernel="gauss")
