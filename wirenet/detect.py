@@ -17,6 +17,8 @@ it was on gets an error row.
 from __future__ import annotations
 
 import os
+import signal
+import threading
 from dataclasses import dataclass, field, replace
 from typing import Callable, Sequence
 
@@ -260,6 +262,23 @@ def _worker_died(exc: RuntimeError) -> bool:
     return "exited unexpectedly" in str(exc)
 
 
+def _iterate_without_child_signal(loader: DataLoader):
+    """``iter(loader)``, with the SIGCHLD handler that torch installs for its workers taken off again.
+
+    That handler raises wherever the main thread happens to be when a worker dies: often in the
+    caller's code between two batches, outside :func:`_decode_in_order`, where the crash cannot be
+    handled and the run stopped (about one run in eight of ``tests/test_detect.py``'s crashing
+    worker). Without it, the loader notices a dead worker while it waits for the next file and
+    raises there (see :func:`_worker_died`).
+    """
+    if threading.current_thread() is not threading.main_thread() or not hasattr(signal, "SIGCHLD"):
+        return iter(loader)  # torch installs no handler outside the main thread
+    previous = signal.getsignal(signal.SIGCHLD)
+    iterator = iter(loader)
+    signal.signal(signal.SIGCHLD, signal.SIG_DFL if previous is None else previous)
+    return iterator
+
+
 def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], None]):
     """Yield ``dataset[i]`` for every i in order, decoding ahead in ``workers`` processes.
 
@@ -277,7 +296,7 @@ def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], N
                             multiprocessing_context=_worker_context() if n_workers else None,
                             prefetch_factor=(1 if careful else 2) if n_workers else None)
         try:
-            for decoded in loader:
+            for decoded in _iterate_without_child_signal(loader) if n_workers else loader:
                 yield decoded
                 start = decoded.index + 1
                 if careful:  # past the suspect file: back to decoding ahead
