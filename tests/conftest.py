@@ -7,6 +7,7 @@ Tests set their own example counts through ``budget.examples``; the profile sets
 """
 
 import os
+import tempfile
 
 import torch
 from hypothesis import HealthCheck, settings
@@ -16,6 +17,11 @@ from hypothesis import HealthCheck, settings
 settings.register_profile("default", deadline=None, suppress_health_check=[HealthCheck.too_slow],
                           derandomize=os.environ.get("CI") == "true")
 settings.load_profile("default")
+
+# Derived tables (wirenet.cache) go to a folder of this run's own, not the user's: a run starts
+# from nothing and leaves nothing behind; the CLI's subprocesses inherit it.
+_CACHE = tempfile.TemporaryDirectory(prefix="wirenet-test-cache-")
+os.environ["WIRENET_CACHE_DIR"] = _CACHE.name
 
 # The tests run on small images, where threads cost more than they save (and CI has 2 cores).
 torch.set_num_threads(1)

@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 from functools import lru_cache
 from typing import NamedTuple
 
@@ -52,6 +53,9 @@ import numpy as np
 import torch
 from torch import nn
 
+import wirenet.camera as camera_module
+import wirenet.ops.thin_ridge as thin_ridge_module
+from wirenet.cache import stored
 from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
@@ -708,6 +712,20 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
 def _line_noise(camera: CameraModel | None, height: int, width: int, block: int, max_tilt: float,
                 kernel: str = "laplace") -> torch.Tensor:
     """``(T, W)`` float32: the standard deviation of each line's sum in :func:`_line_sum_look`
+    when its response is a wall's noise, in units of the response's own (see
+    :func:`_computed_line_noise`), kept in this process and in the folder of
+    :func:`wirenet.cache.stored`, which a later process reads instead of computing it again."""
+    numbers = None if camera is None else {field.name: repr(getattr(camera, field.name))
+                                           for field in dataclasses.fields(camera) if field.name != "name"}
+    key = {"camera": numbers, "height": height, "width": width, "block": block, "max_tilt": repr(max_tilt),
+           "taps": sorted((offset, repr(weight)) for offset, weight in KERNEL_TAPS[kernel].items())}
+    return stored("line-noise", key, lambda: _computed_line_noise(camera, height, width, block, max_tilt, kernel),
+                  sources=(sys.modules[__name__], camera_module, thin_ridge_module))
+
+
+def _computed_line_noise(camera: CameraModel | None, height: int, width: int, block: int, max_tilt: float,
+                         kernel: str) -> torch.Tensor:
+    """``(T, W)`` float32: the standard deviation of each line's sum in :func:`_line_sum_look`
     when its response is a wall's noise, in units of the response's own.
 
     Each line reads the response between columns three times (the rectifying ``grid_sample``, the
@@ -721,8 +739,8 @@ def _line_noise(camera: CameraModel | None, height: int, width: int, block: int,
     discrete Laplacian ``y[x] - (y[x - 1] + y[x + 1]) / 2`` of independent block means (measured
     on white noise: correlations -0.666 and 0.166 at lags 1 and 2 columns, below 0.002 beyond).
 
-    Computed once per camera and size (about 2 s at 4000 x 3000 on two cores, 0.2 s at 1000 x 750)
-    from the same geometry as the sums: each row's weights over raw columns, composed from the
+    Computed (2-3 s per kernel at 4000 x 3000 on two cores, 0.2 s at 1000 x 750; :func:`_line_noise`
+    keeps the result) from the same geometry as the sums: each row's weights over raw columns, composed from the
     three interpolations, and the variance of that weighted sum of Laplacian noise (``|L * w|^2``);
     neighbouring rows that the rectification reads from one raw block row add their covariance.
     Per band tilt and phase, these add up along the lines like the sums. Rows count as equally
