@@ -1,4 +1,4 @@
-"""The ``wirenet`` command: ``demo``, ``synth``, ``detect``, ``evaluate``.
+"""The ``wirenet`` command: ``demo``, ``synth``, ``detect``, ``evaluate``, ``report``, ``learn``.
 
 Run ``wirenet COMMAND --help`` for each command's options.
 """
