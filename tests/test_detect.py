@@ -189,6 +189,50 @@ def test_a_worker_crash_costs_one_error_row_and_the_run_goes_on(tmp_path):
     assert all(r["error"] == "" and r["x"] == "20.0000" for i, r in enumerate(rows) if i != 2)
 
 
+class _LoaderLosingAnImage:
+    """Stands in for the DataLoader of ``wirenet.detect``: yields the dataset's items in the
+    sampler's order, but raises ``failure`` when it comes to one of ``losing`` (each time that
+    index comes up with workers, as often as it is listed): what the loader raises when a worker
+    dies with a decoded image still in the queue and the run reads it. (torch's loader calls it
+    "exited unexpectedly" where it has seen the worker die by then; where it has not, the error
+    of the read itself comes out: EOFError or ConnectionResetError.)"""
+
+    losing: list[int] = []
+    failure: type[Exception] = EOFError
+
+    def __init__(self, dataset, *, sampler, num_workers, **_):
+        self.dataset, self.sampler, self.num_workers = dataset, sampler, num_workers
+
+    def __iter__(self):
+        for index in self.sampler:
+            if self.num_workers and index in self.losing:
+                self.losing.remove(index)
+                raise self.failure("the worker that decoded it is gone")
+            yield self.dataset[index]
+
+
+@pytest.mark.parametrize("failure", [EOFError, ConnectionResetError])
+def test_an_image_lost_with_its_worker_is_decoded_again_or_gets_an_error_row(tmp_path, monkeypatch, failure):
+    """File 2's image is lost once (decoded again: every row is right), file 4's twice, the
+    second time with nothing else in flight (that file gets an error row, the rest go on)."""
+    import wirenet.detect
+
+    for i in range(7):
+        cv2.imwrite(str(tmp_path / f"{i}.png"), np.full((10, 20), 50, np.uint8))
+    monkeypatch.setattr(wirenet.detect, "DataLoader", _LoaderLosingAnImage)
+    monkeypatch.setattr(_LoaderLosingAnImage, "losing", [2, 4, 4])
+    monkeypatch.setattr(_LoaderLosingAnImage, "failure", failure)
+    out = tmp_path / "r.csv"
+    messages: list[str] = []
+    run_detect([tmp_path], out=out, workers=2, batch_size=2, progress=False, log=messages.append,
+               detector=CrashingEngine(), camera=CameraModel(fx=20.0, fy=20.0, cx=9.5, cy=4.5))
+    rows = _rows(out)
+    assert [Path(r["path"]).name for r in rows] == [f"{i}.png" for i in range(7)]
+    assert "crashed on this file" in rows[4]["error"] and "4.png" in rows[4]["error"]
+    assert all(r["error"] == "" and r["x"] == "20.0000" for i, r in enumerate(rows) if i != 4)
+    assert sum("retrying from there" in m for m in messages) == 2
+
+
 def test_a_second_run_on_a_finished_output_does_nothing(twin, reference_rows, tmp_path):
     out = tmp_path / "r.csv"
     run_detect([twin], out=out, workers=0, progress=False, log=lambda m: None)

@@ -253,13 +253,17 @@ def _worker_context():
     return multiprocessing.get_context("spawn")
 
 
-def _worker_died(exc: RuntimeError) -> bool:
+def _worker_died(exc: Exception) -> bool:
     """The loader's words for a worker that crashed (as opposed to workers that cannot start).
 
     The loader checks its workers every few seconds while it waits. (Its ``timeout`` option is
-    not used: with it, a crash would only be noticed when the timeout ran out.)
+    not used: with it, a crash would only be noticed when the timeout ran out.) A worker that
+    dies with a decoded image still in the queue takes that image with it: the tensor travels as
+    a file descriptor that the main process fetches from the worker when it unpickles the item,
+    and that fails with ``EOFError`` or a ``ConnectionError`` (every other error of a file is
+    caught in the worker, see :class:`_DecodeFiles`).
     """
-    return "exited unexpectedly" in str(exc)
+    return isinstance(exc, (EOFError, ConnectionError)) or "exited unexpectedly" in str(exc)
 
 
 def _iterate_without_child_signal(loader: DataLoader):
@@ -304,7 +308,7 @@ def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], N
                     break
             else:
                 return
-        except RuntimeError as exc:
+        except (RuntimeError, EOFError, ConnectionError) as exc:
             if not n_workers:
                 raise
             path = dataset.files[start]
