@@ -208,21 +208,27 @@ def test_the_line_sum_look_does_not_run_where_the_votes_found_the_wire():
     assert all(torch.equal(both[k], votes[k]) for k in ("x", "tilt", "z", "support", "found"))
 
 
-def test_the_line_sum_look_wants_the_whole_height():
-    """A line over the top 30 % of the frame sums well above line_z_min (z 19-22), but one quarter of
-    the height holds most of it: not a wire. Noise alone gives nothing either."""
+def test_the_line_sum_look_wants_the_whole_height_or_a_wire_that_fades_from_an_end():
+    """A line over the top 30 % of the frame sums well above line_z_min (z 22-27), but one quarter of
+    the height holds most of it: with the stricter rules alone (``line_side_lobe=None``) not a wire.
+    Thin, straight and strongest at the top of the frame, it is what a wire lit from above that
+    fades out there looks like, and by default it is taken (0.12-0.16 px from its x). The same
+    line between the ends (rows 90-230, across the border of two quarters), strongest in the
+    middle and fading both ways, is not. Noise alone gives nothing either."""
+    strict = PlumbParams(line_side_lobe=None)
     for seed in range(3):
-        look = line_sum_look(row_blocks(_partial_line(12.0, seed, rows=180)), height=600)
+        top = row_blocks(_partial_line(12.0, seed, rows=180))
+        look = line_sum_look(top, height=600, params=strict)
         assert float(look["strongest_z"][0]) >= PlumbParams().line_z_min and not bool(look["found"][0])
-        # across the border of two quarters (each holds under 65 %): its strongest bands hold most of it
-        look = line_sum_look(row_blocks(_partial_line(14.0, seed, rows=140, first=90)), height=600)
+        fading = line_sum_look(top, height=600)
+        assert bool(fading["found"][0]) and abs(float(fading["x"][0]) - 400.3) < 0.2
+        between = row_blocks(_partial_line(14.0, seed, rows=140, first=90))
+        look = line_sum_look(between, height=600)
         assert float(look["strongest_z"][0]) >= PlumbParams().line_z_min and not bool(look["found"][0])
-        assert not bool(plumb_line_from_blocks(row_blocks(_partial_line(14.0, seed, rows=140, first=90)),
-                                               height=600)["found"][0])
+        assert not bool(plumb_line_from_blocks(between, height=600)["found"][0])
     for seed in range(10):
         out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)
         assert not bool(out["found"][0]) and float(out["line_z"][0]) < PlumbParams().line_z_min
-
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -612,6 +618,74 @@ def test_a_band_three_pixels_wide_is_not_a_wire(seed):
     wide = line_sum_look(blocks, height=600, params=dataclasses.replace(blurred, line_narrowness=0.0))
     assert bool(wide["found"][0]) and abs(float(wide["x"][0]) - 300) < 0.3
     assert float(wide["z"][0]) > 1.5 * float(look["z"][0])
+
+
+def _fading_line(amplitude: float, seed: int, *, fade: float, x: float = 400.3) -> torch.Tensor:
+    """_faint_line's noise at 800 x 1200 with a line whose amplitude falls as ``exp(-y / (fade H))``
+    down the frame: a wire lit from above."""
+    rng = np.random.default_rng(seed)
+    height, width = 1200, 800
+    line = np.exp(-0.5 * ((np.arange(width) - x) / 0.6) ** 2)
+    light = np.exp(-np.arange(height) / (fade * height))[:, None]
+    image = 100 + rng.normal(0, 3, (height, width)) + amplitude * light * line / line.sum()
+    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_wire_that_fades_down_the_frame_is_found_where_it_is_thin_and_straight(seed):
+    """A wire of 30 grey levels x pixels at the top, fading to a fifth of that at a quarter of the
+    height and to nothing below: 0.85-0.89 of its sum in the top quarter, over the stricter rules'
+    0.8. Its blurred-kernel side lobes are -0.35 to -0.46 of its sum (measured): thin and straight,
+    so it may fade (z 25-30). Placed 0.06-0.73 px from the truth: its x at the middle row is
+    extrapolated from the top."""
+    blocks = row_blocks(_fading_line(30.0, seed, fade=0.15))
+    assert not bool(plumb_line_from_blocks(blocks, height=1200, params=VOTES_ONLY)["found"][0])
+    found = plumb_line_from_blocks(blocks, height=1200)
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - 400.3) < 1.0
+    assert float(found["line_z"][0]) >= PlumbParams().line_z_min
+    strict = plumb_line_from_blocks(blocks, height=1200, params=PlumbParams(line_side_lobe=None))
+    assert not bool(strict["found"][0])
+
+
+def _twin_blocks(view: str, session: int, index: int, seed: int, *, wire: bool = True):
+    image, truth = render_frame(view, session, index, seed=seed, with_wire=wire)
+    ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])  # as the twin writes it
+    return row_blocks(torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]), truth
+
+
+@pytest.mark.parametrize("view, index, seed, z", [("LtoL", 689, 12, 40.0), ("RtoL", 804, 11, 25.9)])
+def test_twin_wires_that_fade_are_found(view, index, seed, z):
+    """Two session-3 wires of the development twin that fade down the frame: found at z 40.0 and
+    25.9, 0.12 and 0.05 px from the truth; with the stricter along-the-height rules alone, not
+    found (the votes' z 7.1 and 3.2)."""
+    blocks, truth = _twin_blocks(view, 3, index, seed)
+    camera = view_camera(view)
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.25
+    assert abs(float(found["line_z"][0]) - z) < 0.5
+    strict = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=PlumbParams(line_side_lobe=None))
+    assert not bool(strict["found"][0])
+
+
+def test_a_line_may_fade_only_where_it_is_as_thin_and_straight_as_a_wire():
+    """Twin seed 133, LtoR session 3, frame 200 has no wire. Among its ropes a line at x 592 sums
+    to z 26.1 in the blurred kernel, with 0.74 of its sum in its strongest quarter of bands: the
+    looser rules for a fading wire would take it. Its answer 2 px to a side is +0.42 of its sum
+    (a wire's is negative): not a thin straight line, so it may not fade, and no wire is found."""
+    blocks, truth = _twin_blocks("LtoR", 3, 200, 133, wire=False)
+    assert not truth["has_wire"]
+    camera = view_camera("LtoR")
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+    every_line_may_fade = PlumbParams(line_side_lobe=1.0)
+    taken = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=every_line_may_fade)
+    assert bool(taken["found"][0]) and abs(float(taken["x"][0]) - 592) < 2 and float(taken["line_z"][0]) > 20
+
+
+@pytest.mark.parametrize("field, bad", [("line_side_lobe", 1.5), ("line_side_lobe", -2.0),
+                                        ("line_fading_top_share", 0.0), ("line_fading_quarter_share", 1.2)])
+def test_bad_side_lobe_and_fading_shares(field, bad):
+    with pytest.raises(ValueError, match=field):
+        PlumbParams(**{field: bad})
 
 
 @pytest.mark.parametrize("turns", [False, True])

@@ -191,6 +191,33 @@ class PlumbParams:
             noise z of the 132 wires the look found: 8.4, a plumb wire near the principal point).
             It is the reported line's: where :func:`_placed_as_turned` moves the line, the turned
             line's. ``None``: not asked.
+        line_side_lobe: with the blurred kernel, the line's response summed along it 2 px to its
+            left and to its right (each band in the sign the line gave it), the larger of the two,
+            may be at most this share of its sum on the line. The kernel's taps 2 px out are
+            -1/2: it answers a line as thin as a wire with the opposite sign there, and summed
+            along a straight line's whole length that stays so. A line whose answer spreads 2 px
+            or more to a side along its length (a crack or a mortar joint that strays from
+            straight, a structure that is not thin) fills the place with its own sign. Measured on
+            the frames the votes miss (twin seeds 4242, 9, 90210, 2027 and 11-13; photographed
+            walls seed 1): the wires' lines -0.13 to -0.6; the other lines that reach the bar and
+            answer along the height as loosely as ``line_fading_top_share`` allows, -0.06 and up
+            (0.27 for the one the stricter rules took, a line on a wall without a wire); the only
+            ones below -0.1 put 0.94 or more of their sum in their strongest quarter of bands.
+            A line that passes may fade along the height (``line_fading_top_share``); one that does
+            not is not taken. ``None``: not asked, and no line may fade (the releases before).
+        line_fading_top_share, line_fading_quarter_share: the along-the-height rules for a line
+            that passes ``line_side_lobe``, instead of ``line_top_share`` and
+            ``line_quarter_share``; two quarters may be against it instead of one, and its
+            largest eighth of the height must be the first or the last. A wire lit from beyond
+            one end of the frame fades toward the other: 5 of the development twin's wires (z 16-40) that the
+            stricter rules rejected put 0.72-0.84 of their sum in their strongest quarter of
+            bands and 0.71-0.88 in one quarter of the height, the top one; a line over a short
+            stretch (the gap where two ropes nearly touch) 0.94-1.0, and its x at the middle row
+            would be a guess. A line strongest between the ends that fades both ways is what a
+            crack over part of the height does (a photographed wall of seed 12, scene 35: a line
+            of z 17.5, side lobe -0.3, 0.79 and 0.76 of its sum, strongest below the middle). A
+            thin straight line that only starts at an end (a line over the top 30 %,
+            ``tests/test_plumb.py``) looks like a wire that fades out, and is taken for one.
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -225,6 +252,9 @@ class PlumbParams:
     line_changed_z_min: float = 18.0
     subpixel: str = "gaussian"
     line_noise_z_min: float | None = 8.0
+    line_side_lobe: float | None = -0.1
+    line_fading_top_share: float = 0.85
+    line_fading_quarter_share: float = 0.9
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -238,6 +268,11 @@ class PlumbParams:
                              f"got {self.line_kernel!r}")
         if not 0 <= self.line_narrowness <= 1:
             raise ValueError(f"line_narrowness must be a share between 0 and 1, got {self.line_narrowness!r}")
+        if self.line_side_lobe is not None and not -1 <= self.line_side_lobe <= 1:
+            raise ValueError(f"line_side_lobe must be a share between -1 and 1 or None, got {self.line_side_lobe!r}")
+        for name in ("line_fading_top_share", "line_fading_quarter_share"):
+            if not 0 < getattr(self, name) <= 1:
+                raise ValueError(f"{name} must be a share in (0, 1], got {getattr(self, name)!r}")
 
 
 @lru_cache(maxsize=16)
@@ -836,13 +871,14 @@ def _sum_along(image: torch.Tensor, b: torch.Tensor, at: torch.Tensor, weight: t
     return ((read(low) * (1 - frac) + read(low + 1) * frac) * weight).sum(dim=1)
 
 
-def _band_parts(lines: _LineSums, tilt_index: torch.Tensor) -> torch.Tensor:
-    """``(B, nbands, W)``: each band's part of the line through every ``x0`` at tilt ``tilt_index[b, x0]``."""
+def _band_parts(lines: _LineSums, tilt_index: torch.Tensor, shift: int = 0) -> torch.Tensor:
+    """``(B, nbands, W)``: each band's part of the line through every ``x0 + shift`` at tilt
+    ``tilt_index[b, x0]`` (``x0 + shift`` kept within the frame)."""
     batch, _, _, nbands, padded = lines.phases.shape
     width = tilt_index.shape[1]
     device = tilt_index.device
     band = torch.arange(nbands, device=device)[None, :, None]
-    x0 = torch.arange(width, device=device)[None, None, :]
+    x0 = (torch.arange(width, device=device) + shift).clamp(0, width - 1)[None, None, :]
     t = tilt_index[:, None, :]  # (B, 1, W)
     flat = (((lines.band_tilt[t] * 2 + lines.phase[t, band]) * nbands + band) * padded + lines.offsets[t, band] + x0)
     return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, nbands, width)
@@ -999,6 +1035,23 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
     quarter_share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
     along_all = ((top_share <= params.line_top_share) & (quarter_share <= params.line_quarter_share)
                  & ((quarters <= 0).sum(dim=1) <= 1))
+    if params.line_kernel != "laplace" and params.line_side_lobe is not None:
+        # Across the line: the blurred kernel answers a line as thin as a wire with negative lobes
+        # 2 px to either side (its taps there are -1/2), and summed along a straight line's whole
+        # length they stay negative; a line whose answer spreads 2 px or more to a side fills them.
+        # Such a thin straight line may fade toward one end of the frame (lit from beyond the
+        # other), so it is strongest at the other end: its largest eighth of the height is the
+        # first or the last. One strongest in between, that fades both ways, is what a crack or
+        # a stretch of cable does.
+        on = part.sum(dim=1)
+        side = torch.stack([(_band_parts(lines, best_tilt, shift).detach() * signs).sum(dim=1)
+                            for shift in (-2, 2)]).amax(dim=0)
+        thin_straight = side <= params.line_side_lobe * on
+        eighth = torch.arange(nbands, device=device) * 8 // nbands
+        largest = torch.zeros(batch, 8, width, device=device, dtype=part.dtype).index_add_(1, eighth, part).argmax(dim=1)
+        fading = ((top_share <= params.line_fading_top_share) & (quarter_share <= params.line_fading_quarter_share)
+                  & ((quarters <= 0).sum(dim=1) <= 2) & ((largest == 0) | (largest == 7)))
+        along_all = (along_all | fading) & thin_straight
     # The strongest line that answers along the height: a rope gap or a crack that outscores the
     # wire must not hide it. Where no line does, the strongest line (reported as not found). Only
     # lines stronger than their neighbours within the response's guard compete: beside a strong
