@@ -634,14 +634,14 @@ def _fading_line(amplitude: float, seed: int, *, fade: float, x: float = 400.3) 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_a_wire_that_fades_down_the_frame_is_found_where_it_is_thin_and_straight(seed):
     """A wire of 30 grey levels x pixels at the top, fading to a fifth of that at a quarter of the
-    height and to nothing below: 0.85-0.89 of its sum in the top quarter, over the stricter rules'
-    0.8. Its blurred-kernel side lobes are -0.35 to -0.46 of its sum (measured): thin and straight,
-    so it may fade (z 25-30). Placed 0.06-0.73 px from the truth: its x at the middle row is
-    extrapolated from the top."""
+    height and to nothing below: 0.81-0.85 of its sum in the top quarter and 0.77-0.79 in its
+    strongest quarter of bands, over the stricter rules' 0.8 and 0.7 (measured, blurred kernel).
+    Its side lobes are -0.40 to -0.51 of its sum: thin and straight, so it may fade (z 44-47).
+    Placed 0.05-0.14 px from the truth, its x at the middle row extrapolated from the top."""
     blocks = row_blocks(_fading_line(30.0, seed, fade=0.15))
     assert not bool(plumb_line_from_blocks(blocks, height=1200, params=VOTES_ONLY)["found"][0])
     found = plumb_line_from_blocks(blocks, height=1200)
-    assert bool(found["found"][0]) and abs(float(found["x"][0]) - 400.3) < 1.0
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - 400.3) < 0.3
     assert float(found["line_z"][0]) >= PlumbParams().line_z_min
     strict = plumb_line_from_blocks(blocks, height=1200, params=PlumbParams(line_side_lobe=None))
     assert not bool(strict["found"][0])
