@@ -28,7 +28,8 @@ What the paper's methods could not use, and this detector does:
   with its sign changed once down the height: a specular wire bright where it catches the light
   and dark lower down). A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
-  for it; the strongest line that does answer along the height is taken, so a stronger streak does
+  for it, unless it is as thin and straight as a wire along its length and strongest at one end
+  of the frame: a wire lit from beyond that end fades toward the other; the strongest line that does answer along the height is taken, so a stronger streak does
   not hide a wire elsewhere in the frame. Lines read the response on pixel centres or between
   them, which changes their noise by up to 2.4x: the line must also stand out with each line
   measured against its own noise (:func:`_line_noise`), so noise along a pixel column is not a wire.
