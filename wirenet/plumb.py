@@ -29,8 +29,9 @@ What the paper's methods could not use, and this detector does:
   and dark lower down). A line must also answer along the height (its strongest
   bands may not hold most of its sum), so a crack, a cable's end or a glare streak is not taken
   for it, unless it is as thin and straight as a wire along its length and strongest at one end
-  of the frame: a wire lit from beyond that end fades toward the other; the strongest line that does answer along the height is taken, so a stronger streak does
-  not hide a wire elsewhere in the frame. Lines read the response on pixel centres or between
+  of the frame: a wire lit from beyond that end fades toward the other. The strongest line that
+  does answer along the height is taken, so a stronger streak does not hide a wire elsewhere in
+  the frame. Lines read the response on pixel centres or between
   them, which changes their noise by up to 2.4x: the line must also stand out with each line
   measured against its own noise (:func:`_line_noise`), so noise along a pixel column is not a wire.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
@@ -210,9 +211,10 @@ class PlumbParams:
             that passes ``line_side_lobe``, instead of ``line_top_share`` and
             ``line_quarter_share``; two quarters may be against it instead of one, and its
             largest eighth of the height must be the first or the last. A wire lit from beyond
-            one end of the frame fades toward the other: 5 of the development twin's wires (z 16-40) that the
-            stricter rules rejected put 0.72-0.84 of their sum in their strongest quarter of
-            bands and 0.71-0.88 in one quarter of the height, the top one; a line over a short
+            one end of the frame fades toward the other: 5 of the development twin's wires
+            (z 16-40) that the stricter rules rejected put 0.72-0.84 of their sum in their
+            strongest quarter of bands and 0.71-0.88 in one quarter of the height, the top one;
+            a line over a short
             stretch (the gap where two ropes nearly touch) 0.94-1.0, and its x at the middle row
             would be a guess. A line strongest between the ends that fades both ways is what a
             crack over part of the height does (a photographed wall of seed 12, scene 35: a line
