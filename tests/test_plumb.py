@@ -573,24 +573,32 @@ def test_line_sign_changes_must_be_zero_or_one(bad):
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_both_kernels_take_the_line_that_clears_its_bar_by_most(seed):
-    """The default second look is each kernel's look, and per image the found line with the larger
-    margin over its bar: on the band-and-wire scene below, the blurred kernel takes the wire and the
-    Laplacian, in seed 2, the band's border (as the releases before it did); a frame with nothing
-    found reports the Laplacian's line."""
+    """Without the agreement rule the second look is each kernel's look, and per image the found
+    line with the larger margin over its bar: on the band-and-wire scene below, the blurred kernel
+    takes the wire and the Laplacian, in seed 2, the band's border, which wins (as the releases
+    before did). With the rule (the default) the Laplacian's wire line has the blurred kernel's
+    agreement and the lower bar, the border has not, so every seed gives the wire. A frame with
+    nothing found reports the Laplacian's line."""
     rng = np.random.default_rng(seed)
     image = 100 + 3 * rng.standard_normal((600, 800))
     image[:, 299:302] += 4.0
     image[:, 520] += 2.0
     blank = 100 + 3 * rng.standard_normal((600, 800))
     blocks = row_blocks(torch.from_numpy(np.stack([image, blank])).float()[:, None])
-    looks = {k: line_sum_look(blocks, height=600, params=PlumbParams(line_kernel=k)) for k in ("laplace", "blurred")}
-    both = line_sum_look(blocks, height=600)
-    bar = PlumbParams().line_z_min
+    alone = PlumbParams(line_agreed_z_min=None)
+    looks = {k: line_sum_look(blocks, height=600, params=dataclasses.replace(alone, line_kernel=k))
+             for k in ("laplace", "blurred")}
+    both = line_sum_look(blocks, height=600, params=alone)
+    bar = alone.line_z_min
     margin = {k: float(look["z"][0]) - bar if bool(look["found"][0]) else -math.inf for k, look in looks.items()}
     best = looks[max(margin, key=margin.get)]
     assert bool(both["found"][0]) and float(both["x"][0]) == float(best["x"][0])
     assert float(both["z"][0]) == float(best["z"][0])
     assert not bool(both["found"][1]) and float(both["z"][1]) == float(looks["laplace"]["z"][1])
+    assert (abs(float(both["x"][0]) - 520) < 0.1) == (seed != 2)
+    agreed = line_sum_look(blocks, height=600)
+    assert bool(agreed["found"][0]) and abs(float(agreed["x"][0]) - 520) < 0.1
+    assert not bool(agreed["found"][1]) and float(agreed["z"][1]) == float(looks["laplace"]["z"][1])
 
 
 def test_bad_line_kernel_and_narrowness():
@@ -684,6 +692,49 @@ def test_a_line_may_fade_only_where_it_is_as_thin_and_straight_as_a_wire():
 @pytest.mark.parametrize("field, bad", [("line_side_lobe", 1.5), ("line_side_lobe", -2.0),
                                         ("line_fading_top_share", 0.0), ("line_fading_quarter_share", 1.2)])
 def test_bad_side_lobe_and_fading_shares(field, bad):
+    with pytest.raises(ValueError, match=field):
+        PlumbParams(**{field: bad})
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_wire_below_the_bar_is_taken_where_both_kernels_find_it(seed):
+    """2.2 grey levels x pixels in noise of 3: the blurred kernel's line reaches z 10.4-13.1, under
+    line_z_min, and the Laplacian's 9.0-12.0 at the same x. Each passes the along-the-height rules
+    in its kernel, which is what a wire does and a distractor of one kernel does not, so the lower
+    bar of ``line_agreed_z_min`` applies and the wire is found 0.1-0.3 px from its x."""
+    blocks = row_blocks(_faint_line(2.2, seed=seed))
+    alone = plumb_line_from_blocks(blocks, height=600, params=PlumbParams(line_agreed_z_min=None))
+    assert not bool(alone["found"][0]) and float(alone["line_z"][0]) < PlumbParams().line_z_min
+    agreed = plumb_line_from_blocks(blocks, height=600)
+    assert bool(agreed["found"][0]) and abs(float(agreed["x"][0]) - 400.3) < 0.3
+    assert PlumbParams().line_agreed_z_min <= float(agreed["line_z"][0]) < PlumbParams().line_z_min
+
+
+def test_noise_alone_gives_no_line_that_both_kernels_agree_on():
+    """20 frames of white noise (600 x 800, sigma 3), with the lowest bars the agreement allows:
+    no line is taken."""
+    for seed in range(20):
+        out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=200 + seed)), height=600)
+        assert not bool(out["found"][0]), seed
+
+
+def test_a_line_only_one_kernel_takes_needs_the_full_bar():
+    """Twin seed 137, LtoR session 3, frame 200 has no wire. A line among its ropes reaches z 11.4
+    in the blurred kernel and passes its rules there; in the Laplacian it reaches 4.1 and fails
+    them (measured). With a bar of 9 for every line it would be taken; it has no agreement, so it
+    needs line_z_min and is not."""
+    blocks, truth = _twin_blocks("LtoR", 3, 200, 137, wire=False)
+    assert not truth["has_wire"]
+    camera = view_camera("LtoR")
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+    low_bar = PlumbParams(line_z_min=9.0, line_agreed_z_min=None)
+    taken = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=low_bar)
+    assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
+
+
+@pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
+                                        ("line_agreed_other_z_min", -math.inf)])
+def test_bad_agreed_bars(field, bad):
     with pytest.raises(ValueError, match=field):
         PlumbParams(**{field: bad})
 

@@ -34,6 +34,8 @@ What the paper's methods could not use, and this detector does:
   the frame. Lines read the response on pixel centres or between
   them, which changes their noise by up to 2.4x: the line must also stand out with each line
   measured against its own noise (:func:`_line_noise`), so noise along a pixel column is not a wire.
+  It looks with two kernels, the Laplacian and one that reads two and four pixels out; a line that
+  both take needs a lower bar than a line one of them takes alone.
 - **An honest "no wire".** A wire is reported only when the line stands out from the vote
   profile of the frame (``z >= z_min``) and is supported along a fair part of the height; looked
   for only in a window of a few pixels (where the wire was a frame before, :mod:`wirenet.track`),
@@ -221,6 +223,20 @@ class PlumbParams:
             of z 17.5, side lobe -0.3, 0.79 and 0.76 of its sum, strongest below the middle). A
             thin straight line that only starts at an end (a line over the top 30 %,
             ``tests/test_plumb.py``) looks like a wire that fades out, and is taken for one.
+        line_agreed_z_min, line_agreed_other_z_min: with both kernels (``line_kernel="both"``), a
+            line with one sign all the way down needs only ``line_agreed_z_min`` instead of
+            ``line_z_min`` where the other kernel's look also has a line within 1 px that passes
+            its own rules (along the height, the strongest within the guard; in the blurred
+            kernel thin, straight and narrow) and reaches ``line_agreed_other_z_min``. The
+            kernels read a wire differently (the Laplacian its centre, the blurred kernel its
+            two-pixel spread and the negative lobes beside it) and a wire passes both; the lines
+            of frames without a wire that reach z 9-14 in one kernel (rope gaps, strands and
+            shading, grain) fail the rules in the other. Measured with the bar at 9 for every
+            line, on cached twin and wall frames whose votes found nothing: of the lines reported
+            at z 9-14 on frames without a wire (5 twin, 6 photographed walls) or away from the
+            wire (1 twin), one had the other kernel's agreement, a straight line along a rope on
+            a wall of seed 1 (z 13.0); the wires gained had it at z 5.4-13.3 (README, "Both
+            kernels at once"). ``None``: every line needs ``line_z_min`` (the releases before).
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -258,6 +274,8 @@ class PlumbParams:
     line_side_lobe: float | None = -0.1
     line_fading_top_share: float = 0.85
     line_fading_quarter_share: float = 0.9
+    line_agreed_z_min: float | None = 9.0
+    line_agreed_other_z_min: float = 5.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -276,6 +294,10 @@ class PlumbParams:
         for name in ("line_fading_top_share", "line_fading_quarter_share"):
             if not 0 < getattr(self, name) <= 1:
                 raise ValueError(f"{name} must be a share in (0, 1], got {getattr(self, name)!r}")
+        if self.line_agreed_z_min is not None and not math.isfinite(self.line_agreed_z_min):
+            raise ValueError(f"line_agreed_z_min must be a finite z or None, got {self.line_agreed_z_min!r}")
+        if not math.isfinite(self.line_agreed_other_z_min):
+            raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
 
 
 @lru_cache(maxsize=16)
@@ -547,23 +569,51 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
 
 def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
                  block: int) -> dict[str, torch.Tensor]:
-    """:func:`_line_sum_look`, and where it finds a line with one sign all the way down (the
-    default), that line placed by :func:`_placed_as_turned`."""
-    if params.line_kernel == "both":
-        # Each kernel's look, and per image the line that clears its bar by most: the blurred
-        # kernel sees a wire spread over two pixels, the Laplacian a sharp one on a wall whose
-        # grain is a few pixels across (README, "The second look's kernel").
-        looks = [_second_look(y, height, camera, dataclasses.replace(params, line_kernel=kernel), block)
-                 for kernel in ("laplace", "blurred")]
-        margins = torch.stack([torch.where(look["found"], look["z"] - torch.where(
-            look["sign_changed"], params.line_changed_z_min, params.line_z_min), torch.full_like(look["z"], -math.inf))
-            for look in looks])
-        take = margins.argmax(dim=0)  # the Laplacian's where neither finds a line
-        return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
-    look = _line_sum_look(y, height, camera, params, block)
-    if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
-        look = _placed_as_turned(look, y, height, camera, params, block)
-    return look
+    """:func:`_line_sum_look` with each kernel of ``params.line_kernel``, and where a look finds a
+    line with one sign all the way down (the default), that line placed by :func:`_placed_as_turned`;
+    with both kernels, per image the found line that clears ``line_z_min`` (or
+    ``line_changed_z_min``) by most."""
+    # Both kernels: the blurred one sees a wire spread over two pixels, the Laplacian a sharp one on
+    # a wall whose grain is a few pixels across (README, "The second look's kernel").
+    kernels = ("laplace", "blurred") if params.line_kernel == "both" else (params.line_kernel,)
+    each = [dataclasses.replace(params, line_kernel=kernel) for kernel in kernels]
+    agreeing = len(kernels) == 2 and params.line_agreed_z_min is not None
+    narrow_from = min(params.line_agreed_z_min, params.line_agreed_other_z_min) if agreeing else None
+    states = [_look_lines(y, height, camera, p, block, narrow_from=narrow_from) for p in each]
+    bars = _agreed_bars(states, params) if agreeing else [state["bar"] for state in states]
+    looks = []
+    for state, p, bar in zip(states, each, bars):
+        look = _chosen_line(state, p, bar)
+        if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
+            look = _placed_as_turned(look, y, height, camera, p, block)
+        looks.append(look)
+    if len(looks) == 1:
+        return looks[0]
+    # Between the kernels, by the margin over the bar each line has without the other kernel's
+    # agreement: a line found in both keeps the kernel it had before that rule.
+    margins = torch.stack([torch.where(look["found"], look["z"] - torch.where(
+        look["sign_changed"], params.line_changed_z_min, params.line_z_min), torch.full_like(look["z"], -math.inf))
+        for look in looks])
+    take = margins.argmax(dim=0)  # the Laplacian's where neither finds a line
+    return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
+
+
+def _agreed_bars(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
+    """The bars of both kernels' lines (:func:`_look_lines`), ``line_agreed_z_min`` for a line
+    with one sign all the way down where the other kernel also has a passing line within 1 px
+    that reaches ``line_agreed_other_z_min``.
+
+    The two kernels read the same wire differently (the Laplacian its centre, the blurred kernel
+    its two-pixel spread and the negative lobes beside it), and a wire passes the along-the-height
+    rules in both; a crack, a rope's strand or a stretch of grain that one kernel takes for a line
+    fails them in the other (README, "Both kernels at once").
+    """
+    seconds = [torch.nn.functional.max_pool1d(
+        (state["passing"] & (state["z_all"] >= params.line_agreed_other_z_min)).to(state["z_all"].dtype)[:, None],
+        3, 1, 1)[:, 0] > 0 for state in states]
+    return [torch.where(state["passing"] & seconds[1 - i] & ~state["changed"].bool(),
+                        state["bar"].clamp_max(params.line_agreed_z_min), state["bar"])
+            for i, state in enumerate(states)]
 
 
 def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: int, camera: CameraModel | None,
@@ -905,8 +955,9 @@ def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | Non
     The line is the strongest one that answers along the height (see :class:`PlumbParams`,
     ``line_quarter_share`` and ``line_top_share``), so that a crack, a rope gap or a glare streak
     with a larger sum does not hide a wire elsewhere; where no line does, the strongest line
-    (not found). ``strongest_z`` is the z of the strongest line of all, whether or not it answers
-    along the height; ``sign_changed`` says whether the line taken changes its sign once down the
+    (not found). With both kernels (``line_kernel="both"``, the default), a line that the other
+    kernel's look also passes needs only ``line_agreed_z_min``. ``strongest_z`` is the z of the
+    strongest line of all, whether or not it answers along the height; ``sign_changed`` says whether the line taken changes its sign once down the
     height (see :class:`PlumbParams`, ``line_sign_changes``); ``amplitude`` is the line's mean
     response along it, in grey levels of the block means; ``noise_z`` its z with each line in
     units of its own noise (``line_noise_z_min``; NaN where the check is off, or where no line of
@@ -966,7 +1017,19 @@ def _line_profile_scale(strength: torch.Tensor) -> tuple[torch.Tensor, torch.Ten
 
 def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
                    block: int) -> dict[str, torch.Tensor]:
-    """The second look: the signed thin-ridge response, rectified, summed along every line."""
+    """The second look with one kernel: the signed thin-ridge response, rectified, summed along every line."""
+    return _chosen_line(_look_lines(y, height, camera, params, block), params)
+
+
+def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams, block: int, *,
+                narrow_from: float | None = None) -> dict:
+    """Every x0's line of the second look with one kernel, for :func:`_chosen_line` to pick from.
+
+    Its z ``(B, W)`` (``z_all``), whether it may be the wire (``passing``: it answers along the
+    height, is the strongest within the response's guard and, in the blurred kernel, is thin,
+    straight and narrow), and the bar it must reach (``bar``). The narrowness is measured for the
+    passing lines that reach their bar, or ``narrow_from`` where that is lower.
+    """
     if params.line_kernel not in KERNEL_TAPS:
         raise ValueError(f"one look takes one kernel, got line_kernel={params.line_kernel!r}")
     batch, _, blocks, width = y.shape
@@ -1067,7 +1130,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
         # As narrow as a wire: the same line in the Laplacian keeps a share of its sum that a line
         # three or more pixels wide (a rope's strand, the gap between two) does not. Asked of the
         # lines that reach the bar (a few per frame), each summed along its rows directly.
-        reaching = along_all & peak & (z_all >= bar)
+        reaching = along_all & peak & (z_all >= (bar if narrow_from is None else bar.clamp_max(narrow_from)))
         if bool(reaching.any()):
             narrow, narrow_noise = rectified_response("laplace")
             b, x0 = torch.nonzero(reaching, as_tuple=True)
@@ -1078,7 +1141,23 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
                      / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
             along_all = along_all.clone()
             along_all[b, x0] = ratio >= params.line_narrowness
-    margin = torch.where(along_all & peak, z_all - bar, torch.full_like(z_all, -math.inf))
+    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak,
+            "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
+            "strength": strength, "noise": noise, "rows": rectified.shape[1], "edge": edge}
+
+
+def _chosen_line(state: dict, params: PlumbParams, bar: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+    """The line of :func:`_look_lines`'s ``state`` that the second look takes, placed between
+    pixels and checked against its own noise; ``bar`` ``(B, W)``: each line's bar, if not the state's."""
+    y, height, camera, block = state["y"], state["height"], state["camera"], state["block"]
+    z_all, best_tilt, changed, signs, lines = (state[key] for key in ("z_all", "best_tilt", "changed", "signs", "lines"))
+    scores, strength, noise, edge = state["scores"], state["strength"], state["noise"], state["edge"]
+    bar = state["bar"] if bar is None else bar
+    batch, width = z_all.shape
+    device = z_all.device
+    tilts = lines.tilts
+    changes = scores.shape[0]
+    margin = torch.where(state["passing"], z_all - bar, torch.full_like(z_all, -math.inf))
     along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
     best_margin, x0 = torch.where(along[:, None], margin, z_all).max(dim=1)
@@ -1112,7 +1191,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
         noise_z = (own[at_x0, images, tilt_index, x0] - own_median[at_x0, images]) / own_spread[at_x0, images]
         found &= noise_z >= params.line_noise_z_min
     # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
-    amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / rectified.shape[1]
+    amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / state["rows"]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
             "sign_changed": sign_changed, "amplitude": amplitude, "noise_z": noise_z, "stands_out": stands_out}
 
