@@ -579,7 +579,10 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     each = [dataclasses.replace(params, line_kernel=kernel) for kernel in kernels]
     agreeing = len(kernels) == 2 and params.line_agreed_z_min is not None
     narrow_from = min(params.line_agreed_z_min, params.line_agreed_other_z_min) if agreeing else None
-    states = [_look_lines(y, height, camera, p, block, narrow_from=narrow_from) for p in each]
+    states = []
+    for p in each:  # the Laplacian's first: the blurred look measures narrowness in its response
+        laplace = states[0] if states and kernels[0] == "laplace" else None
+        states.append(_look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace))
     bars = _agreed_bars(states, params) if agreeing else [state["bar"] for state in states]
     looks = []
     for state, p, bar in zip(states, each, bars):
@@ -1022,13 +1025,14 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
 
 
 def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams, block: int, *,
-                narrow_from: float | None = None) -> dict:
+                narrow_from: float | None = None, laplace: dict | None = None) -> dict:
     """Every x0's line of the second look with one kernel, for :func:`_chosen_line` to pick from.
 
     Its z ``(B, W)`` (``z_all``), whether it may be the wire (``passing``: it answers along the
     height, is the strongest within the response's guard and, in the blurred kernel, is thin,
     straight and narrow), and the bar it must reach (``bar``). The narrowness is measured for the
-    passing lines that reach their bar, or ``narrow_from`` where that is lower.
+    passing lines that reach their bar, or ``narrow_from`` where that is lower, in the Laplacian's
+    response: ``laplace``'s (the Laplacian look's state of the same images) where given.
     """
     if params.line_kernel not in KERNEL_TAPS:
         raise ValueError(f"one look takes one kernel, got line_kernel={params.line_kernel!r}")
@@ -1132,7 +1136,8 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
         # lines that reach the bar (a few per frame), each summed along its rows directly.
         reaching = along_all & peak & (z_all >= (bar if narrow_from is None else bar.clamp_max(narrow_from)))
         if bool(reaching.any()):
-            narrow, narrow_noise = rectified_response("laplace")
+            narrow, narrow_noise = ((laplace["rectified"], laplace["noise"]) if laplace is not None
+                                    else rectified_response("laplace"))
             b, x0 = torch.nonzero(reaching, as_tuple=True)
             row_band = _line_geometry(rows_v, y_mid=y_mid, max_tilt=params.max_tilt).band
             row_sign = signs[b[:, None], row_band[None, :], x0[:, None]]  # (N, R): each band in the line's sign
@@ -1143,7 +1148,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
             along_all[b, x0] = ratio >= params.line_narrowness
     return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak,
             "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
-            "strength": strength, "noise": noise, "rows": rectified.shape[1], "edge": edge}
+            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge}
 
 
 def _chosen_line(state: dict, params: PlumbParams, bar: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -1191,7 +1196,7 @@ def _chosen_line(state: dict, params: PlumbParams, bar: torch.Tensor | None = No
         noise_z = (own[at_x0, images, tilt_index, x0] - own_median[at_x0, images]) / own_spread[at_x0, images]
         found &= noise_z >= params.line_noise_z_min
     # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
-    amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / state["rows"]
+    amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / state["rectified"].shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
             "sign_changed": sign_changed, "amplitude": amplitude, "noise_z": noise_z, "stands_out": stands_out}
 
