@@ -710,6 +710,20 @@ def test_a_wire_below_the_bar_is_taken_where_both_kernels_find_it(seed):
     assert PlumbParams().line_agreed_z_min <= float(agreed["line_z"][0]) < PlumbParams().line_z_min
 
 
+def test_a_line_both_kernels_find_has_the_lower_noise_bar():
+    """2.2 grey levels x pixels at x = 400.5 in noise of 3 (seed 3): the line both kernels find
+    reaches z 10.6 and, measured in units of its own noise, stands out by 7.7 (measured): under
+    ``line_noise_z_min``, over ``line_agreed_noise_z_min``. With the other kernel's agreement it
+    is taken, 0.2 px from the wire; with one noise bar for every line it is not."""
+    blocks = row_blocks(_faint_line(2.2, seed=3, x=400.5))
+    params = PlumbParams()
+    agreed = line_sum_look(blocks, height=600)
+    assert bool(agreed["found"][0]) and abs(float(agreed["x"][0]) - 400.5) < 0.3
+    assert params.line_agreed_noise_z_min <= float(agreed["noise_z"][0]) < params.line_noise_z_min
+    one_bar = line_sum_look(blocks, height=600, params=dataclasses.replace(params, line_agreed_noise_z_min=None))
+    assert not bool(one_bar["found"][0])
+
+
 def test_noise_alone_gives_no_line_that_both_kernels_agree_on():
     """20 frames of white noise (600 x 800, sigma 3), with the lowest bars the agreement allows:
     no line is taken."""
@@ -733,7 +747,8 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
 
 
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
-                                        ("line_agreed_other_z_min", -math.inf)])
+                                        ("line_agreed_other_z_min", -math.inf),
+                                        ("line_agreed_noise_z_min", math.nan)])
 def test_bad_agreed_bars(field, bad):
     with pytest.raises(ValueError, match=field):
         PlumbParams(**{field: bad})

@@ -237,6 +237,14 @@ class PlumbParams:
             wire (1 twin), one had the other kernel's agreement, a straight line along a rope on
             a wall of seed 1 (z 13.0); the wires gained had it at z 5.4-13.3 (README, "Both
             kernels at once"). ``None``: every line needs ``line_z_min`` (the releases before).
+        line_agreed_noise_z_min: the noise check's bar (``line_noise_z_min``) for such a line, one
+            the other kernel agrees with. On white noise through the four cameras a line reaches
+            noise z 6.6-8.4 in one kernel (see ``line_noise_z_min``), but it must also pass both
+            kernels' rules at z 9 and 5. Measured on the cached frames the votes miss (twin and
+            photographed walls, 2,663 frames): the wires the bar of 8 rejected had the agreement
+            and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
+            wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``: ``line_noise_z_min``
+            for every line (the releases before).
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -276,6 +284,7 @@ class PlumbParams:
     line_fading_quarter_share: float = 0.9
     line_agreed_z_min: float | None = 9.0
     line_agreed_other_z_min: float = 5.0
+    line_agreed_noise_z_min: float | None = 7.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -296,6 +305,8 @@ class PlumbParams:
                 raise ValueError(f"{name} must be a share in (0, 1], got {getattr(self, name)!r}")
         if self.line_agreed_z_min is not None and not math.isfinite(self.line_agreed_z_min):
             raise ValueError(f"line_agreed_z_min must be a finite z or None, got {self.line_agreed_z_min!r}")
+        if self.line_agreed_noise_z_min is not None and not math.isfinite(self.line_agreed_noise_z_min):
+            raise ValueError(f"line_agreed_noise_z_min must be a finite z or None, got {self.line_agreed_noise_z_min!r}")
         if not math.isfinite(self.line_agreed_other_z_min):
             raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
 
@@ -583,10 +594,10 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     for p in each:  # the Laplacian's first: the blurred look measures narrowness in its response
         laplace = states[0] if states and kernels[0] == "laplace" else None
         states.append(_look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace))
-    bars = _agreed_bars(states, params) if agreeing else [state["bar"] for state in states]
+    agreed = _agreement(states, params) if agreeing else [None] * len(states)
     looks = []
-    for state, p, bar in zip(states, each, bars):
-        look = _chosen_line(state, p, bar)
+    for state, p, agreed_lines in zip(states, each, agreed):
+        look = _chosen_line(state, p, agreed_lines)
         if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
             look = _placed_as_turned(look, y, height, camera, p, block)
         looks.append(look)
@@ -601,10 +612,11 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
 
 
-def _agreed_bars(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
-    """The bars of both kernels' lines (:func:`_look_lines`), ``line_agreed_z_min`` for a line
-    with one sign all the way down where the other kernel also has a passing line within 1 px
-    that reaches ``line_agreed_other_z_min``.
+def _agreement(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
+    """Which of both kernels' lines (:func:`_look_lines`) the other kernel agrees with ``(B, W)``:
+    a line with one sign all the way down that passes its own rules, where the other kernel also
+    has a passing line within 1 px that reaches ``line_agreed_other_z_min``. Such a line needs
+    ``line_agreed_z_min`` instead of its bar, and ``line_agreed_noise_z_min`` in the noise check.
 
     The two kernels read the same wire differently (the Laplacian its centre, the blurred kernel
     its two-pixel spread and the negative lobes beside it), and a wire passes the along-the-height
@@ -614,9 +626,7 @@ def _agreed_bars(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
     seconds = [torch.nn.functional.max_pool1d(
         (state["passing"] & (state["z_all"] >= params.line_agreed_other_z_min)).to(state["z_all"].dtype)[:, None],
         3, 1, 1)[:, 0] > 0 for state in states]
-    return [torch.where(state["passing"] & seconds[1 - i] & ~state["changed"].bool(),
-                        state["bar"].clamp_max(params.line_agreed_z_min), state["bar"])
-            for i, state in enumerate(states)]
+    return [state["passing"] & seconds[1 - i] & ~state["changed"].bool() for i, state in enumerate(states)]
 
 
 def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: int, camera: CameraModel | None,
@@ -1151,13 +1161,15 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
             "strength": strength, "noise": noise, "rectified": rectified, "edge": edge}
 
 
-def _chosen_line(state: dict, params: PlumbParams, bar: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
+def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
     """The line of :func:`_look_lines`'s ``state`` that the second look takes, placed between
-    pixels and checked against its own noise; ``bar`` ``(B, W)``: each line's bar, if not the state's."""
+    pixels and checked against its own noise; ``agreed`` ``(B, W)``: the lines the other kernel
+    agrees with (:func:`_agreement`), which have the agreed bars."""
     y, height, camera, block = state["y"], state["height"], state["camera"], state["block"]
     z_all, best_tilt, changed, signs, lines = (state[key] for key in ("z_all", "best_tilt", "changed", "signs", "lines"))
     scores, strength, noise, edge = state["scores"], state["strength"], state["noise"], state["edge"]
-    bar = state["bar"] if bar is None else bar
+    bar = state["bar"] if agreed is None else torch.where(agreed, state["bar"].clamp_max(params.line_agreed_z_min),
+                                                          state["bar"])
     batch, width = z_all.shape
     device = z_all.device
     tilts = lines.tilts
@@ -1194,7 +1206,10 @@ def _chosen_line(state: dict, params: PlumbParams, bar: torch.Tensor | None = No
         at_x0 = changed.gather(1, x0[:, None])[:, 0]
         images = torch.arange(batch, device=device)
         noise_z = (own[at_x0, images, tilt_index, x0] - own_median[at_x0, images]) / own_spread[at_x0, images]
-        found &= noise_z >= params.line_noise_z_min
+        noise_bar = torch.full_like(noise_z, params.line_noise_z_min)
+        if agreed is not None and params.line_agreed_noise_z_min is not None:
+            noise_bar = torch.where(agreed.gather(1, x0[:, None])[:, 0], params.line_agreed_noise_z_min, noise_bar)
+        found &= noise_z >= noise_bar
     # the line's mean response along it, in grey levels (noise cancels: the sums are of response / noise)
     amplitude = strength.gather(0, changed[None])[0].gather(1, x0[:, None])[:, 0] * noise / state["rectified"].shape[1]
     return {"x": x, "tilt": tilts[tilt_index], "z": z, "found": found, "strongest_z": strongest_z,
