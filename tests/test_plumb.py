@@ -381,10 +381,14 @@ def test_twin_wires_running_beside_a_rope_are_found(index):
 def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
     # LtoR without a wire: two ropes converge, and the thin bright gap between them is a ridge
     # over one quarter of the height, which the votes take for a wire without the quarter rule
+    # (and without the second look's confirmation of a faint line, which rejects it in seed 117)
     image, truth = render_frame("LtoR", 2, 200, seed=seed, with_wire=False)
     camera = view_camera("LtoR")
     tensor = torch.from_numpy(image)[None, None]
-    assert bool(plumb_line(tensor, camera, params=PlumbParams(support_quarter_share=1.0))["found"][0])
+    no_quarter_rule = PlumbParams(support_quarter_share=1.0, votes_confirm_z_max=None)
+    assert bool(plumb_line(tensor, camera, params=no_quarter_rule)["found"][0])
+    confirmed = dataclasses.replace(no_quarter_rule, votes_confirm_z_max=PlumbParams().votes_confirm_z_max)
+    assert bool(plumb_line(tensor, camera, params=confirmed)["found"][0]) == (seed == 106)
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
@@ -414,11 +418,12 @@ def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, si
 @pytest.mark.parametrize("seed, view, session", [(143, "RtoL", 2), (137, "LtoL", 4)])
 def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, session):
     # twin frames without a wire whose best line reaches z 8-10 with ridge points in 7 of 187 blocks
-    # (every wire the votes found on the twins measured had 13 or more)
+    # (every wire the votes found on the twins measured had 13 or more); the second look's
+    # confirmation of a faint line (off here) rejects one of them (seed 137) too
     image, _ = render_frame(view, session, 200, seed=seed, with_wire=False)
     tensor = torch.from_numpy(image)[None, None]
     camera = view_camera(view)
-    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03))
+    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03, votes_confirm_z_max=None))
     assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
@@ -746,9 +751,40 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
+def test_a_faint_line_of_votes_needs_the_second_looks_confirmation():
+    """Twin seed 335, LtoR session 2, frame 700 has no wire. Its votes find a line at z 9.6,
+    under ``votes_confirm_z_max``; the second look's lines there fail the rules in both kernels
+    (measured: z 113 and 231, with 0.95 of the Laplacian's sum in one quarter of the height) and
+    the blurred kernel's side lobes are positive (+0.11), as beside a rope's edge, not a wire. So
+    it is not taken; without the confirmation it would be."""
+    blocks, truth = _twin_blocks("LtoR", 2, 700, 335, wire=False)
+    assert not truth["has_wire"]
+    camera = view_camera("LtoR")
+    votes_alone = plumb_line_from_blocks(blocks, height=3000, camera=camera,
+                                         params=PlumbParams(votes_confirm_z_max=None))
+    assert bool(votes_alone["found"][0]) and float(votes_alone["z"][0]) < PlumbParams().votes_confirm_z_max
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+
+
+def test_a_faint_wire_of_votes_is_confirmed_by_its_thin_line():
+    """Twin seed 27182, RtoR session 2, frame 0: the votes find the wire at z 9.0. Its line fails
+    the along-the-height rules in both kernels (0.77 of its sum in its strongest quarter of bands,
+    measured), but in the blurred kernel its side lobes are negative (-0.35), as a wire's are: it
+    stays found, where the votes put it."""
+    blocks, truth = _twin_blocks("RtoR", 2, 0, 27182)
+    camera = view_camera("RtoR")
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    votes_alone = plumb_line_from_blocks(blocks, height=3000, camera=camera,
+                                         params=PlumbParams(votes_confirm_z_max=None))
+    assert bool(found["found"][0]) and float(found["z"][0]) < PlumbParams().votes_confirm_z_max
+    assert float(found["x"][0]) == float(votes_alone["x"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    assert math.isnan(float(found["line_z"][0]))  # the second look did not run
+
+
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
                                         ("line_agreed_other_z_min", -math.inf),
-                                        ("line_agreed_noise_z_min", math.nan)])
+                                        ("line_agreed_noise_z_min", math.nan),
+                                        ("votes_confirm_z_max", math.inf)])
 def test_bad_agreed_bars(field, bad):
     with pytest.raises(ValueError, match=field):
         PlumbParams(**{field: bad})

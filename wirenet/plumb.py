@@ -245,6 +245,17 @@ class PlumbParams:
             and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
             wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``: ``line_noise_z_min``
             for every line (the releases before).
+        votes_confirm_z_max: a line of votes under this z must be confirmed by the second look
+            (with ``line_z_min`` set): within 2 px of it a line that passes the rules of either
+            kernel, or the blurred kernel's strongest line there thin (its side lobes negative).
+            A faint line of votes is near what a rope's edge or a stretch of grain gives. On the
+            cached twin and wall frames (3,456) the votes took 7 lines under z 14 that are not
+            the wire (5 false detections and 2 wrong lines, in 5 scenes); the looks failed the
+            rules in both kernels on all 7, and 6 had side lobes of +0.03 to +0.67 (the seventh,
+            -0.04, is still taken). Of the 111 wires they found under z 14, all but 3 pass the
+            rules in a kernel, and those 3 have side lobes of -0.03 to -0.35. A line not
+            confirmed goes to the second look, as a frame without votes does.
+            ``None``: every line of votes that reaches ``z_min`` is taken (the releases before).
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -285,6 +296,7 @@ class PlumbParams:
     line_agreed_z_min: float | None = 9.0
     line_agreed_other_z_min: float = 5.0
     line_agreed_noise_z_min: float | None = 7.0
+    votes_confirm_z_max: float | None = 14.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -307,6 +319,8 @@ class PlumbParams:
             raise ValueError(f"line_agreed_z_min must be a finite z or None, got {self.line_agreed_z_min!r}")
         if self.line_agreed_noise_z_min is not None and not math.isfinite(self.line_agreed_noise_z_min):
             raise ValueError(f"line_agreed_noise_z_min must be a finite z or None, got {self.line_agreed_noise_z_min!r}")
+        if self.votes_confirm_z_max is not None and not math.isfinite(self.votes_confirm_z_max):
+            raise ValueError(f"votes_confirm_z_max must be a finite z or None, got {self.votes_confirm_z_max!r}")
         if not math.isfinite(self.line_agreed_other_z_min):
             raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
 
@@ -559,6 +573,15 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & straight & torch.isfinite(x_mid))
+    if params.line_z_min is not None and params.votes_confirm_z_max is not None:
+        # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
+        # line there is what the second look takes for one (README, "Faint lines of votes").
+        faint = found & (z < params.votes_confirm_z_max)
+        if window is not None:
+            faint &= ~bounded  # told where to look
+        if bool(faint.any()):
+            found = found.clone()
+            found[faint] = _confirmed_by_looks(y[faint], height, camera, params, block, x_mid[faint])
     again = ~found
     if window is not None:
         again &= ~bounded  # a windowed look has its own, lower threshold
@@ -610,6 +633,27 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
         for look in looks])
     take = margins.argmax(dim=0)  # the Laplacian's where neither finds a line
     return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
+
+
+def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                        block: int, x: torch.Tensor) -> torch.Tensor:
+    """Whether the second look confirms each image's line of votes at ``x`` ``(B,)``: within 2 px
+    of it a line passes the rules of either kernel (:func:`_look_lines`; in the blurred kernel from
+    z 5 on), or the blurred kernel's strongest line there is thin, its side lobes negative."""
+    x0 = torch.round(x).long()
+    confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+    states = []
+    for kernel in ("laplace", "blurred"):
+        p = dataclasses.replace(params, line_kernel=kernel)
+        state = _look_lines(y, height, camera, p, block, narrow_from=5.0, laplace=states[0] if states else None)
+        states.append(state)
+        width = state["z_all"].shape[1]
+        near = (x0[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)  # (B, 5)
+        confirmed |= state["passing"].gather(1, near).any(dim=1)
+        if state["side_lobe"] is not None:
+            strongest = near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
+            confirmed |= state["side_lobe"].gather(1, strongest)[:, 0] < 0
+    return confirmed
 
 
 def _agreement(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
@@ -1115,6 +1159,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
     quarter_share = quarters.max(dim=1).values / quarters.clamp_min(0).sum(dim=1).clamp_min(1e-9)
     along_all = ((top_share <= params.line_top_share) & (quarter_share <= params.line_quarter_share)
                  & ((quarters <= 0).sum(dim=1) <= 1))
+    side_lobe = None
     if params.line_kernel != "laplace" and params.line_side_lobe is not None:
         # Across the line: the blurred kernel answers a line as thin as a wire with negative lobes
         # 2 px to either side (its taps there are -1/2), and summed along a straight line's whole
@@ -1127,6 +1172,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
         side = torch.stack([(_band_parts(lines, best_tilt, shift).detach() * signs).sum(dim=1)
                             for shift in (-2, 2)]).amax(dim=0)
         thin_straight = side <= params.line_side_lobe * on
+        side_lobe = side / on
         eighth = torch.arange(nbands, device=device) * 8 // nbands
         largest = torch.zeros(batch, 8, width, device=device, dtype=part.dtype).index_add_(1, eighth, part).argmax(dim=1)
         fading = ((top_share <= params.line_fading_top_share) & (quarter_share <= params.line_fading_quarter_share)
@@ -1158,7 +1204,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
             along_all[b, x0] = ratio >= params.line_narrowness
     return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak,
             "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
-            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge}
+            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe}
 
 
 def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
