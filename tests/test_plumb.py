@@ -751,13 +751,16 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
-def test_a_faint_line_of_votes_needs_the_second_looks_confirmation():
-    """Twin seed 335, LtoR session 2, frame 700 has no wire. Its votes find a line at z 9.6,
-    under ``votes_confirm_z_max``; the second look's lines there fail the rules in both kernels
-    (measured: z 113 and 231, with 0.95 of the Laplacian's sum in one quarter of the height) and
-    the blurred kernel's side lobes are positive (+0.11), as beside a rope's edge, not a wire. So
-    it is not taken; without the confirmation it would be."""
-    blocks, truth = _twin_blocks("LtoR", 2, 700, 335, wire=False)
+@pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364)])
+def test_a_faint_line_of_votes_needs_the_second_looks_confirmation(session, index, seed):
+    """Two LtoR twin frames without a wire whose votes find a line under ``votes_confirm_z_max``
+    (z 9.6 and 9.2). The second look's lines there fail the rules in both kernels (measured: in
+    seed 335, z 113 and 231, with 0.95 of the Laplacian's sum in one quarter of the height; in
+    seed 364, 0.99-1.0 in its strongest quarter of bands). Seed 335's blurred line has positive
+    side lobes (+0.11), as beside a rope's edge; seed 364's has negative ones (-0.04) but a
+    stronger line beside it within the guard. So neither is taken; without the confirmation both
+    would be."""
+    blocks, truth = _twin_blocks("LtoR", session, index, seed, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
     votes_alone = plumb_line_from_blocks(blocks, height=3000, camera=camera,

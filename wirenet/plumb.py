@@ -247,14 +247,15 @@ class PlumbParams:
             for every line (the releases before).
         votes_confirm_z_max: a line of votes under this z must be confirmed by the second look
             (with ``line_z_min`` set): within 2 px of it a line that passes the rules of either
-            kernel, or the blurred kernel's strongest line there thin (its side lobes negative).
-            A faint line of votes is near what a rope's edge or a stretch of grain gives. On the
-            cached twin and wall frames (3,456) the votes took 7 lines under z 14 that are not
-            the wire (5 false detections and 2 wrong lines, in 5 scenes); the looks failed the
-            rules in both kernels on all 7, and 6 had side lobes of +0.03 to +0.67 (the seventh,
-            -0.04, is still taken). Of the 111 wires they found under z 14, all but 3 pass the
-            rules in a kernel, and those 3 have side lobes of -0.03 to -0.35. A line not
-            confirmed goes to the second look, as a frame without votes does.
+            kernel, or the blurred kernel's strongest line there thin (its side lobes negative)
+            and the strongest within the guard. A faint line of votes is near what a rope's edge
+            or a stretch of grain gives. On the cached twin and wall frames (3,456) the votes
+            took 7 lines under z 14 that are not the wire (5 false detections and 2 wrong lines,
+            in 5 scenes); the looks failed the rules in both kernels on all 7, and 6 had side
+            lobes of +0.03 to +0.67 (the seventh, -0.04, has a stronger line within the guard).
+            Of the 111 wires they found under z 14, all but 3 pass the rules in a kernel, and
+            those 3 have side lobes of -0.03 to -0.35 and are the strongest within the guard. A
+            line not confirmed goes to the second look, as a frame without votes does.
             ``None``: every line of votes that reaches ``z_min`` is taken (the releases before).
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
@@ -639,7 +640,8 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
                         block: int, x: torch.Tensor) -> torch.Tensor:
     """Whether the second look confirms each image's line of votes at ``x`` ``(B,)``: within 2 px
     of it a line passes the rules of either kernel (:func:`_look_lines`; in the blurred kernel from
-    z 5 on), or the blurred kernel's strongest line there is thin, its side lobes negative."""
+    z 5 on), or the blurred kernel's strongest line there is thin, its side lobes negative, and
+    the strongest within the guard."""
     x0 = torch.round(x).long()
     confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
     states = []
@@ -652,7 +654,8 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
         confirmed |= state["passing"].gather(1, near).any(dim=1)
         if state["side_lobe"] is not None:
             strongest = near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
-            confirmed |= state["side_lobe"].gather(1, strongest)[:, 0] < 0
+            thin = (state["side_lobe"] < 0) & state["peak"]
+            confirmed |= thin.gather(1, strongest)[:, 0]
     return confirmed
 
 
@@ -1202,7 +1205,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                      / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
             along_all = along_all.clone()
             along_all[b, x0] = ratio >= params.line_narrowness
-    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak,
+    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak, "peak": peak,
             "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
             "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe}
 
