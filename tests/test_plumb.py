@@ -767,6 +767,9 @@ def test_a_faint_line_of_votes_needs_the_second_looks_confirmation(session, inde
                                          params=PlumbParams(votes_confirm_z_max=None))
     assert bool(votes_alone["found"][0]) and float(votes_alone["z"][0]) < PlumbParams().votes_confirm_z_max
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+    # also with the second look off, as wirenet detect's first pass over a sequence runs
+    no_look = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=PlumbParams(line_z_min=None))
+    assert not bool(no_look["found"][0]) and math.isnan(float(no_look["line_z"][0]))
 
 
 def test_a_faint_wire_of_votes_is_confirmed_by_its_thin_line():

@@ -245,10 +245,11 @@ class PlumbParams:
             and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
             wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``: ``line_noise_z_min``
             for every line (the releases before).
-        votes_confirm_z_max: a line of votes under this z must be confirmed by the second look
-            (with ``line_z_min`` set): within 2 px of it a line that passes the rules of either
-            kernel, or the blurred kernel's strongest line there thin (its side lobes negative)
-            and the strongest within the guard. A faint line of votes is near what a rope's edge
+        votes_confirm_z_max: a line of votes under this z must be confirmed by the second look's
+            lines (also where ``line_z_min=None`` turns that look off, as ``wirenet detect``'s
+            first pass over a sequence does): within 2 px of it a line that passes the rules of
+            either kernel, or the blurred kernel's strongest line there thin (its side lobes
+            negative) and the strongest within the guard. A faint line of votes is near what a rope's edge
             or a stretch of grain gives. On the cached twin and wall frames (3,456) the votes
             took 7 lines under z 14 that are not the wire (5 false detections and 2 wrong lines,
             in 5 scenes); the looks failed the rules in both kernels on all 7, and 6 had side
@@ -574,7 +575,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & straight & torch.isfinite(x_mid))
-    if params.line_z_min is not None and params.votes_confirm_z_max is not None:
+    if params.votes_confirm_z_max is not None:
         # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
         # line there is what the second look takes for one (README, "Faint lines of votes").
         faint = found & (z < params.votes_confirm_z_max)
@@ -645,9 +646,11 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     x0 = torch.round(x).long()
     confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
     states = []
+    narrow_from = 5.0
     for kernel in ("laplace", "blurred"):
-        p = dataclasses.replace(params, line_kernel=kernel)
-        state = _look_lines(y, height, camera, p, block, narrow_from=5.0, laplace=states[0] if states else None)
+        # only which lines pass is asked, not their bars (line_z_min may be None: the look is off)
+        p = dataclasses.replace(params, line_kernel=kernel, line_z_min=narrow_from)
+        state = _look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=states[0] if states else None)
         states.append(state)
         width = state["z_all"].shape[1]
         near = (x0[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)  # (B, 5)
