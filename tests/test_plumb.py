@@ -381,14 +381,10 @@ def test_twin_wires_running_beside_a_rope_are_found(index):
 def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
     # LtoR without a wire: two ropes converge, and the thin bright gap between them is a ridge
     # over one quarter of the height, which the votes take for a wire without the quarter rule
-    # (and without the second look's confirmation of a faint line, which rejects it in seed 117)
     image, truth = render_frame("LtoR", 2, 200, seed=seed, with_wire=False)
     camera = view_camera("LtoR")
     tensor = torch.from_numpy(image)[None, None]
-    no_quarter_rule = PlumbParams(support_quarter_share=1.0, votes_confirm_z_max=None)
-    assert bool(plumb_line(tensor, camera, params=no_quarter_rule)["found"][0])
-    confirmed = dataclasses.replace(no_quarter_rule, votes_confirm_z_max=PlumbParams().votes_confirm_z_max)
-    assert bool(plumb_line(tensor, camera, params=confirmed)["found"][0]) == (seed == 106)
+    assert bool(plumb_line(tensor, camera, params=PlumbParams(support_quarter_share=1.0))["found"][0])
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
@@ -418,12 +414,11 @@ def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, si
 @pytest.mark.parametrize("seed, view, session", [(143, "RtoL", 2), (137, "LtoL", 4)])
 def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, session):
     # twin frames without a wire whose best line reaches z 8-10 with ridge points in 7 of 187 blocks
-    # (every wire the votes found on the twins measured had 13 or more); the second look's
-    # confirmation of a faint line (off here) rejects one of them (seed 137) too
+    # (every wire the votes found on the twins measured had 13 or more)
     image, _ = render_frame(view, session, 200, seed=seed, with_wire=False)
     tensor = torch.from_numpy(image)[None, None]
     camera = view_camera(view)
-    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03, votes_confirm_z_max=None))
+    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03))
     assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
@@ -751,40 +746,56 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
+CONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=14.0)
+
+
 @pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364)])
-def test_a_faint_line_of_votes_needs_the_second_looks_confirmation(session, index, seed):
-    """Two LtoR twin frames without a wire whose votes find a line under ``votes_confirm_z_max``
-    (z 9.6 and 9.2). The second look's lines there fail the rules in both kernels (measured: in
-    seed 335, z 113 and 231, with 0.95 of the Laplacian's sum in one quarter of the height; in
-    seed 364, 0.99-1.0 in its strongest quarter of bands). Seed 335's blurred line has positive
-    side lobes (+0.11), as beside a rope's edge; seed 364's has negative ones (-0.04) but a
-    stronger line beside it within the guard. So neither is taken; without the confirmation both
-    would be."""
+def test_a_faint_line_of_votes_can_be_asked_for_the_second_looks_confirmation(session, index, seed):
+    """Two LtoR twin frames without a wire whose votes find a line at z 9.6 and 9.2. The second
+    look's lines there fail the rules in both kernels (measured: in seed 335, z 113 and 231, with
+    0.95 of the Laplacian's sum in one quarter of the height; in seed 364, 0.99-1.0 in its
+    strongest quarter of bands). Seed 335's blurred line has positive side lobes (+0.11), as beside
+    a rope's edge; seed 364's has negative ones (-0.04) but a stronger line beside it within the
+    guard. With ``votes_confirm_z_max=14`` neither is taken, with the second look on or off; by
+    default both are."""
     blocks, truth = _twin_blocks("LtoR", session, index, seed, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
-    votes_alone = plumb_line_from_blocks(blocks, height=3000, camera=camera,
-                                         params=PlumbParams(votes_confirm_z_max=None))
-    assert bool(votes_alone["found"][0]) and float(votes_alone["z"][0]) < PlumbParams().votes_confirm_z_max
-    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
+    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(default["found"][0]) and float(default["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)["found"][0])
     # also with the second look off, as wirenet detect's first pass over a sequence runs
-    no_look = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=PlumbParams(line_z_min=None))
+    no_look = plumb_line_from_blocks(blocks, height=3000, camera=camera,
+                                     params=dataclasses.replace(CONFIRMED_VOTES, line_z_min=None))
     assert not bool(no_look["found"][0]) and math.isnan(float(no_look["line_z"][0]))
 
 
 def test_a_faint_wire_of_votes_is_confirmed_by_its_thin_line():
     """Twin seed 27182, RtoR session 2, frame 0: the votes find the wire at z 9.0. Its line fails
     the along-the-height rules in both kernels (0.77 of its sum in its strongest quarter of bands,
-    measured), but in the blurred kernel its side lobes are negative (-0.35), as a wire's are: it
-    stays found, where the votes put it."""
+    measured), but in the blurred kernel its side lobes are negative (-0.35), as a wire's are: with
+    the confirmation asked for, it stays found where the votes put it."""
     blocks, truth = _twin_blocks("RtoR", 2, 0, 27182)
     camera = view_camera("RtoR")
-    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
-    votes_alone = plumb_line_from_blocks(blocks, height=3000, camera=camera,
-                                         params=PlumbParams(votes_confirm_z_max=None))
-    assert bool(found["found"][0]) and float(found["z"][0]) < PlumbParams().votes_confirm_z_max
-    assert float(found["x"][0]) == float(votes_alone["x"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)
+    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(found["found"][0]) and float(found["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
+    assert float(found["x"][0]) == float(default["x"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
     assert math.isnan(float(found["line_z"][0]))  # the second look did not run
+
+
+def test_the_confirmation_of_faint_votes_rejects_a_bright_wire_so_it_is_off():
+    """Twin seed 16180, RtoL session 4, frame 116: a bright wire (32 grey levels) whose votes reach
+    only z 11.7. Its second-look lines reach z 78 and 92 but fail the rules in both kernels, with
+    0.73-0.74 of their sums in the strongest quarter of bands and the blurred kernel's side lobes
+    positive (+0.05), as the lines the confirmation is meant to reject: with it, the wire is lost
+    (the second look then finds nothing). This is why ``votes_confirm_z_max`` is off by default."""
+    blocks, truth = _twin_blocks("RtoL", 4, 116, 16180)
+    camera = view_camera("RtoL")
+    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(default["found"][0]) and abs(float(default["x"][0]) - truth["x"]) < 0.1
+    assert float(default["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)["found"][0])
 
 
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),

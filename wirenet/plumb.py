@@ -245,19 +245,21 @@ class PlumbParams:
             and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
             wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``: ``line_noise_z_min``
             for every line (the releases before).
-        votes_confirm_z_max: a line of votes under this z must be confirmed by the second look's
-            lines (also where ``line_z_min=None`` turns that look off, as ``wirenet detect``'s
-            first pass over a sequence does): within 2 px of it a line that passes the rules of
-            either kernel, or the blurred kernel's strongest line there thin (its side lobes
-            negative) and the strongest within the guard. A faint line of votes is near what a rope's edge
-            or a stretch of grain gives. On the cached twin and wall frames (3,456) the votes
-            took 7 lines under z 14 that are not the wire (5 false detections and 2 wrong lines,
-            in 5 scenes); the looks failed the rules in both kernels on all 7, and 6 had side
-            lobes of +0.03 to +0.67 (the seventh, -0.04, has a stronger line within the guard).
-            Of the 111 wires they found under z 14, all but 3 pass the rules in a kernel, and
-            those 3 have side lobes of -0.03 to -0.35 and are the strongest within the guard. A
-            line not confirmed goes to the second look, as a frame without votes does.
-            ``None``: every line of votes that reaches ``z_min`` is taken (the releases before).
+        votes_confirm_z_max: off by default (``None``: every line of votes that reaches ``z_min``
+            is taken). Where set (14 was tried), a line of votes under this z must be confirmed
+            by the second look's lines, also where ``line_z_min=None`` turns that look off (as
+            ``wirenet detect``'s first pass over a sequence does): within 2 px of it a line that
+            passes the rules of either kernel, or the blurred kernel's strongest line there thin
+            (its side lobes negative) and the strongest within the guard. A line not confirmed
+            goes to the second look, as a frame without votes does. On the cached twin and wall
+            frames (3,456) the votes took 7 lines under z 14 that are not the wire (5 false
+            detections, 2 wrong lines) and 111 wires; the rule rejects all 7 and keeps every
+            wire, and on 480 fresh twin frames without a wire it removed the one false detection
+            (the votes', seed 402). But on a fresh twin seed (16180) it rejected two bright wires
+            of RtoL session 4 (votes z 9.2 and 11.7, contrast 25 and 32) whose lines fail the
+            rules in both kernels and have positive side lobes (+0.05, +0.11), as the lines it
+            is meant to reject do: that cell would fall from 100 to 75 %. README, "Faint lines
+            of votes".
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -298,7 +300,7 @@ class PlumbParams:
     line_agreed_z_min: float | None = 9.0
     line_agreed_other_z_min: float = 5.0
     line_agreed_noise_z_min: float | None = 7.0
-    votes_confirm_z_max: float | None = 14.0
+    votes_confirm_z_max: float | None = None
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
