@@ -243,8 +243,8 @@ class PlumbParams:
             kernels' rules at z 9 and 5. Measured on the cached frames the votes miss (twin and
             photographed walls, 2,663 frames): the wires the bar of 8 rejected had the agreement
             and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
-            wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``: ``line_noise_z_min``
-            for every line (the releases before).
+            wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``:
+            ``line_noise_z_min`` for every line (the releases before).
         votes_confirm_z_max: off by default (``None``: every line of votes that reaches ``z_min``
             is taken). Where set (14 was tried), a line of votes under this z must be confirmed
             by the second look's lines, also where ``line_z_min=None`` turns that look off (as
@@ -577,7 +577,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & straight & torch.isfinite(x_mid))
-    if params.votes_confirm_z_max is not None:
+    if params.votes_confirm_z_max is not None:  # off by default
         # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
         # line there is what the second look takes for one (README, "Faint lines of votes").
         faint = found & (z < params.votes_confirm_z_max)
@@ -652,7 +652,8 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     for kernel in ("laplace", "blurred"):
         # only which lines pass is asked, not their bars (line_z_min may be None: the look is off)
         p = dataclasses.replace(params, line_kernel=kernel, line_z_min=narrow_from)
-        state = _look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=states[0] if states else None)
+        state = _look_lines(y, height, camera, p, block, narrow_from=narrow_from,
+                            laplace=states[0] if states else None)
         states.append(state)
         width = state["z_all"].shape[1]
         near = (x0[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)  # (B, 5)
@@ -1210,8 +1211,8 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                      / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
             along_all = along_all.clone()
             along_all[b, x0] = ratio >= params.line_narrowness
-    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all, "passing": along_all & peak, "peak": peak,
-            "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
+    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all,
+            "passing": along_all & peak, "peak": peak, "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
             "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe}
 
 
