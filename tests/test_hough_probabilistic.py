@@ -19,6 +19,8 @@ from wirenet.ops.filter2d import CompiledKernel
 from wirenet.ops.hough_probabilistic import HoughLinesProbabilistic, hough_lines_probabilistic, opencv_visit_order
 
 DEVICES = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+#: the implementations compared with cv2 on each device: on a CPU the C++ loop and the tensor replay
+METHODS = {"cpu": ["loop", "chunks"], "cuda": ["chunks"]}
 
 
 def _reference_opencv_hough_lines_p(edges_u8: np.ndarray, *, rho=1.0, theta=math.pi / 180, threshold,
@@ -29,22 +31,21 @@ def _reference_opencv_hough_lines_p(edges_u8: np.ndarray, *, rho=1.0, theta=math
 
 
 def _assert_equal_to_opencv(edges_u8: np.ndarray, device: str = "cpu", as_float: bool = False, **options) -> int:
-    """The function and the module on a (B, H, W) uint8 batch, each image against cv2, rows in order.
-    Returns the number of segments compared."""
+    """Each method's function and module on a (B, H, W) uint8 batch, each image against cv2, rows
+    in order. Returns the number of segments compared (per method)."""
     batch = torch.from_numpy(edges_u8)[:, None].to(device)
     if as_float:
         batch = batch.float()
-    got = hough_lines_probabilistic(batch, **options)
-    from_module = HoughLinesProbabilistic(**options)(batch)
-    assert len(got) == len(from_module) == edges_u8.shape[0]
-    compared = 0
-    for edges, a, b in zip(edges_u8, got, from_module):
-        assert a.dtype == torch.int32 and a.dim() == 2 and a.shape[1] == 4 and a.device.type == batch.device.type
-        assert torch.equal(a, b)
-        expected = _reference_opencv_hough_lines_p(edges, **options)
-        np.testing.assert_array_equal(a.cpu().numpy(), expected)
-        compared += len(expected)
-    return compared
+    expected = [_reference_opencv_hough_lines_p(edges, **options) for edges in edges_u8]
+    for method in METHODS[device]:
+        got = hough_lines_probabilistic(batch, method=method, **options)
+        from_module = HoughLinesProbabilistic(method=method, **options)(batch)
+        assert len(got) == len(from_module) == edges_u8.shape[0]
+        for a, b, want in zip(got, from_module, expected):
+            assert a.dtype == torch.int32 and a.dim() == 2 and a.shape[1] == 4 and a.device.type == batch.device.type
+            assert torch.equal(a, b)
+            np.testing.assert_array_equal(a.cpu().numpy(), want, err_msg=f"method={method}")
+    return sum(len(want) for want in expected)
 
 
 @st.composite
@@ -183,23 +184,69 @@ def test_compiled_votes_equal_opencv(monkeypatch):
     assert torch.equal(hp_module._CELLS_COMPILED(x, y, grid.tab_cos, grid.tab_sin, base), eager)
 
 
-@pytest.mark.parametrize("device", DEVICES)
+@pytest.mark.parametrize("device,method", [(d, m) for d in DEVICES for m in METHODS[d]])
 @pytest.mark.parametrize("group_votes", [None, 1])
-def test_batches_are_independent(device, group_votes, monkeypatch):
-    """Images replayed together (the default) or one at a time (a vote budget of 1) give what
-    each gives alone, an empty map included."""
+@pytest.mark.parametrize("threads", [1, 2])
+def test_batches_are_independent(device, method, group_votes, threads, monkeypatch):
+    """Images replayed together (the default) or one at a time (a vote budget of 1), and the
+    loop's images shared out between threads, give what each gives alone, an empty map included."""
     if group_votes is not None:
         monkeypatch.setattr(hp_module, "_PAIRS_PER_GROUP", group_votes)
+    monkeypatch.setattr(torch, "get_num_threads", lambda: threads)
     rng = np.random.default_rng(5)
-    maps = ((rng.random((4, 50, 70)) < 0.08) * 255).astype(np.uint8)
+    maps = ((rng.random((5, 50, 70)) < 0.08) * 255).astype(np.uint8)
     cv2.line(maps[1], (3, 2), (60, 45), 255)
     maps[2] = 0
-    options = dict(threshold=6, min_line_length=8, max_line_gap=2)
+    options = dict(threshold=6, min_line_length=8, max_line_gap=2, method=method)
     together = hough_lines_probabilistic(torch.from_numpy(maps)[:, None].to(device), **options)
     for edges, segments in zip(maps, together):
         alone = hough_lines_probabilistic(torch.from_numpy(edges)[None, None].to(device), **options)[0]
         assert torch.equal(segments, alone)
     assert together[2].shape == (0, 4)
+    assert sum(len(s) for s in together) > 2
+
+
+def test_auto_takes_the_loop_on_a_cpu_and_the_chunks_without_it(monkeypatch):
+    """``method="auto"`` runs the C++ loop for CPU tensors, and the tensor replay where the loop
+    is turned off (``WIRENET_NATIVE=0``), with the same segments; ``"loop"`` then says why not."""
+    replays = []
+    replay = hp_module._replay
+    monkeypatch.setattr(hp_module, "_replay", lambda *args: replays.append(1) or replay(*args))
+    edges = np.zeros((1, 60, 80), np.uint8)
+    cv2.line(edges[0], (5, 55), (70, 3), 255)
+    cv2.line(edges[0], (40, 0), (41, 59), 255)
+    batch, options = torch.from_numpy(edges)[:, None], dict(threshold=15, min_line_length=10, max_line_gap=1)
+    with_loop = hough_lines_probabilistic(batch, **options)[0]
+    assert replays == [] and len(with_loop) >= 2
+    monkeypatch.setenv("WIRENET_NATIVE", "0")
+    assert torch.equal(hough_lines_probabilistic(batch, **options)[0], with_loop) and replays == [1]
+    with pytest.raises(RuntimeError, match="WIRENET_NATIVE"):
+        hough_lines_probabilistic(batch, method="loop", **options)
+
+
+def test_a_loop_that_cannot_be_built_warns_once_and_names_the_reason(monkeypatch, tmp_path):
+    from wirenet.ops import _native
+
+    monkeypatch.setattr(_native, "_SOURCES", tmp_path)  # no such source there
+    monkeypatch.setattr(_native, "_BUILT", {})
+    monkeypatch.setattr(_native, "_FAILED", {})
+    with pytest.warns(RuntimeWarning, match="could not build its C[+][+] loop 'hough_lines_p'"):
+        assert not _native.native_available("hough_lines_p")
+    with pytest.raises(RuntimeError, match="could not be built"):
+        _native.native_module("hough_lines_p")  # the same failure, without building again or a warning
+
+
+def test_the_loop_names_bad_buffers():
+    from wirenet.ops._native import native_module
+
+    loop = native_module("hough_lines_p")
+    tables = np.ones(2, np.float32), np.ones(2, np.float32)
+    with pytest.raises(ValueError, match="edges must be a 3-d buffer of format 'B'"):
+        loop.hough_lines_p(np.zeros((1, 4, 4), np.float64), *tables, 9, 1, 0, 0, 1)
+    with pytest.raises(ValueError, match="C-contiguous"):
+        loop.hough_lines_p(np.zeros((1, 4, 8), np.uint8)[:, :, ::2], *tables, 9, 1, 0, 0, 1)
+    with pytest.raises(ValueError, match="fewer than 2[*][*]31 cells"):
+        loop.hough_lines_p(np.zeros((1, 4, 4), np.uint8), *tables, 2**30 + 1, 1, 0, 0, 1)
 
 
 def test_long_walks_equal_opencv():
@@ -226,6 +273,11 @@ def test_bad_arguments_are_named(kwargs, match):
     options = {"threshold": 5} | kwargs
     with pytest.raises(ValueError, match=match):
         hough_lines_probabilistic(torch.zeros(1, 1, 8, 8), **options)
+
+
+def test_bad_methods_are_named():
+    with pytest.raises(ValueError, match="method must be"):
+        hough_lines_probabilistic(torch.zeros(1, 1, 8, 8), threshold=5, method="fast")
 
 
 def test_bad_edge_maps_are_named():

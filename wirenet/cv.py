@@ -8,11 +8,13 @@ empty ``(0, k)`` tensors where cv2 returns ``None``.
 
 :func:`HoughLinesP` included: ``cv2.HoughLinesP`` looks randomised, but its generator is seeded
 afresh on every call, and :func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`
-replays it.
+replays it (on a CPU in wirenet's own C++ loop, built on first use with torch's extension
+toolchain; elsewhere in chunks of tensor operations).
 
 Only cv2's default border modes are offered (``BORDER_REFLECT_101`` for the filters,
 ``BORDER_REPLICATE`` inside Canny, ``BORDER_CONSTANT`` 0 for undistortion); ``ddepth`` must be
-``-1`` (8-bit output). The functions compute with torch alone, on the tensor's device.
+``-1`` (8-bit output). The functions compute with torch alone, on the tensor's device
+(:func:`HoughLinesP`'s sequential loop on a CPU excepted, see above).
 
 Example:
     >>> import cv2, numpy as np, torch

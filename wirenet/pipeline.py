@@ -239,7 +239,8 @@ class PaperSegments(nn.Module):
             ``min_line_length``, ``max_line_gap``).
         segments: ``"opencv"``, the segments of ``cv2.HoughLinesP`` bit for bit
             (:func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic`: the reference
-            engine's answer, sequential over chunks of points), or ``"tensor"``,
+            engine's answer; sequential, as OpenCV's algorithm is: a C++ loop on a CPU, chunks of
+            points in tensor operations elsewhere), or ``"tensor"``,
             :func:`wirenet.ops.segments.hough_segments` (every pixel to its strongest line, all
             at once: faster on dense edge maps, not OpenCV's segments where lines share pixels).
         band_deg: ``"tensor"`` only: vote on the grid angles within this many degrees of

@@ -1,12 +1,21 @@
-"""``cv2.HoughLinesP`` bit for bit: OpenCV's sequential randomised algorithm, replayed in tensor chunks.
+"""``cv2.HoughLinesP`` bit for bit: OpenCV's sequential randomised algorithm, as a loop or in tensor chunks.
 
 :func:`hough_lines_probabilistic` returns the segments ``cv2.HoughLinesP`` returns, in its order,
 for every image of a batch. OpenCV's algorithm looks random but is a pure function of the edge
 map: each call seeds a fresh multiply-with-carry generator with ``2**64 - 1`` and draws the edge
 points from it, so the visiting order depends only on the number of edge points. This module
 computes that order, then runs OpenCV's state machine over it (votes, walks, cleared pixels,
-removed votes) with tensor operations on chunks of points, checking that no walk of a chunk could
-have changed what a later point of it did and going on from the first point it could have.
+removed votes) in one of two ways:
+
+* ``method="loop"``: point by point, as OpenCV does, in wirenet's C++
+  (``wirenet/ops/csrc/hough_lines_p.cpp``, built on first use, see :mod:`wirenet.ops._native`),
+  for CPU tensors, the images of a batch shared out between the threads;
+* ``method="chunks"``: with tensor operations on chunks of points (any device), checking that no
+  walk of a chunk could have changed what a later point of it did and going on from the first
+  point it could have.
+
+``"auto"`` (the default) takes the loop on a CPU where it can be built. Every call is sequential
+where OpenCV's is; the loop pays nothing per step, the chunks some hundred small operations.
 
 For a faster deterministic algorithm with the same parameters (not bit-exact) see
 :func:`wirenet.ops.segments.hough_segments`.
@@ -33,6 +42,7 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_image_batch
+from wirenet.ops._native import native_available, native_module
 from wirenet.ops._sparse import flat_nonzero
 from wirenet.ops.filter2d import CompiledKernel, use_compiled
 
@@ -521,7 +531,8 @@ def _replay(lives: list[_Live], height: int, width: int, grid: _Grid, threshold:
 
 
 def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: float = math.pi / 180,
-                              threshold: int, min_line_length: int = 0, max_line_gap: int = 0) -> list[torch.Tensor]:
+                              threshold: int, min_line_length: int = 0, max_line_gap: int = 0,
+                              method: str = "auto") -> list[torch.Tensor]:
     """``cv2.HoughLinesP`` on each image of a batch, bit for bit.
 
     Args:
@@ -532,6 +543,10 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         min_line_length: a walked segment is kept when ``|x2 - x1|`` or ``|y2 - y1|`` is at
             least this (an integer >= 0; ``cv2.HoughLinesP`` rounds its ``minLineLength``).
         max_line_gap: a walk goes on over at most this many empty steps (an integer >= 0).
+        method: ``"loop"``, the algorithm's sequential loop in C++ (CPU tensors only; built on
+            first use, see :mod:`wirenet.ops._native`); ``"chunks"``, the tensor replay described
+            below (any device); ``"auto"``, the loop for CPU tensors where it can be built and
+            the chunks otherwise. Both give cv2's segments.
 
     Returns:
         Per image an ``(N, 4)`` int32 tensor ``x1, y1, x2, y2`` on ``edges``' device: the rows of
@@ -539,6 +554,7 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
 
     Raises:
         TypeError, ValueError: a bad edge map or parameters out of range (named in the message).
+        RuntimeError: ``method="loop"`` where the C++ loop cannot be built.
 
     Notes:
         OpenCV's algorithm (``modules/imgproc/src/hough.cpp``, ``HoughLinesProbabilistic``):
@@ -585,7 +601,9 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         large CPU maps, and voted again in visiting order only for the angles with a cell at the
         threshold. The visiting order takes 8 ms for 36.7 k points, 0.4 s for a million (twice as
         fast as the sequential loop).
-        For speed with the same parameters, see :func:`wirenet.ops.segments.hough_segments`.
+        On a CPU the sequential loop (``method="loop"``) does OpenCV's work at OpenCV's speed
+        instead (README, "Speed"). For speed with the same parameters on any device, see
+        :func:`wirenet.ops.segments.hough_segments`.
 
     Example:
         >>> edges = torch.zeros(1, 1, 40, 40)
@@ -601,8 +619,23 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
     for name, value in (("rho", rho), ("theta", theta)):
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
             raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+    if method not in ("auto", "loop", "chunks"):
+        raise ValueError(f"method must be 'auto', 'loop' or 'chunks', got {method!r}")
+    if method == "loop" and edges.device.type != "cpu":
+        raise ValueError(f"method='loop' runs on CPU tensors; edges are on {edges.device}")
     _, _, height, width = edges.shape
     grid = _grid(height, width, rho, theta, edges.device)
+    if method == "loop" or (method == "auto" and edges.device.type == "cpu" and native_available("hough_lines_p")):
+        with torch.no_grad():
+            # the loop reads non-zero bytes as edges: an 8-bit map goes in as it is
+            maps = edges[:, 0]
+            if maps.dtype != torch.uint8:
+                maps = (maps if maps.dtype == torch.bool else maps != 0).view(torch.uint8)
+            maps = maps.contiguous()
+        found = native_module("hough_lines_p").hough_lines_p(
+            maps.numpy(), grid.tab_cos.numpy(), grid.tab_sin.numpy(), grid.num_rho, threshold, min_line_length,
+            max_line_gap, torch.get_num_threads())
+        return [torch.tensor(lines, dtype=torch.int32).reshape(-1, 4) for lines in found]
     found = [torch.zeros(0, 4, dtype=torch.int32, device=edges.device) for _ in range(edges.shape[0])]
     group: list[tuple[int, _Live]] = []
 
@@ -638,10 +671,10 @@ class HoughLinesProbabilistic(nn.Module):
     """
 
     def __init__(self, *, threshold: int, min_line_length: int = 0, max_line_gap: int = 0, rho: float = 1.0,
-                 theta: float = math.pi / 180) -> None:
+                 theta: float = math.pi / 180, method: str = "auto") -> None:
         super().__init__()
         self.options = dict(threshold=threshold, min_line_length=min_line_length, max_line_gap=max_line_gap,
-                            rho=rho, theta=theta)
+                            rho=rho, theta=theta, method=method)
 
     def forward(self, edges: torch.Tensor) -> list[torch.Tensor]:
         return hough_lines_probabilistic(edges, **self.options)
