@@ -1,14 +1,18 @@
-"""The paper's segments stage alone: cv2.HoughLinesP against its bit-exact torch replay, per batch.
+"""The paper's segments stage alone: cv2.HoughLinesP against its bit-exact torch versions, per batch.
 
     python bench/hough_lines_p.py                          # LtoR, GCH/GSCH/GECH, 4 frames at 4000x3000
     python bench/hough_lines_p.py --view RtoR --batches 1 2 4 --repeats 5
+    python bench/hough_lines_p.py --methods chunks         # the tensor replay alone
+
+Both ``method``\ s of :func:`~wirenet.ops.hough_probabilistic.hough_lines_probabilistic` are timed:
+``loop``, the sequential C++ loop (built before any timing), and ``chunks``, the tensor replay.
 
 The edge maps are what :func:`wirenet.reference.detect` feeds ``cv2.HoughLinesP`` for twin frames of
 sessions 1-4 (the frames ``bench/pipeline.py`` times), made once before any timing. Each preset's
 maps go through ``cv2.HoughLinesP`` one at a time and through
 :func:`wirenet.ops.hough_probabilistic.hough_lines_probabilistic` in batches; every torch result
 is checked to equal cv2's before it is timed. Prints a table and writes JSON records ``{preset,
-impl, batch, ms_per_image, ratio_vs_opencv, edge_points, segments}`` (best of ``--repeats``;
+impl, method, batch, ms_per_image, ratio_vs_opencv, edge_points, segments}`` (best of ``--repeats``;
 ``ratio_vs_opencv > 1``: torch faster).
 """
 
@@ -54,6 +58,7 @@ def main() -> None:
     parser.add_argument("--images", type=int, default=4, help="frames (sessions 1-4 in turn)")
     parser.add_argument("--batches", nargs="+", type=int, default=[1, 2, 4])
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--methods", nargs="+", default=["loop", "chunks"], choices=["loop", "chunks"])
     parser.add_argument("--threads", type=int, default=None, help="torch and cv2 threads (default: all cores)")
     parser.add_argument("--out", type=Path, default=ROOT / "bench/results/hough_lines_p.json")
     args = parser.parse_args()
@@ -62,7 +67,7 @@ def main() -> None:
         cv2.setNumThreads(args.threads)
     frames = [synth.render_frame(args.view, 1 + k % 4, 40 + 97 * k, scale=1.0)[0] for k in range(args.images)]
     records = []
-    print(f"{'preset':6s} {'impl':>8s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s}  edge points, segments per map")
+    print(f"{'preset':6s} {'impl':>13s} {'batch':>5s} {'ms/img':>9s} {'ratio':>7s}  edge points, segments per map")
     for preset in args.presets:
         maps = edge_maps(args.view, preset, frames)
         p = reference.paper_params(preset, args.view)
@@ -78,17 +83,21 @@ def main() -> None:
         shape = dict(edge_points=[int(np.count_nonzero(e)) for e in maps], segments=[len(s) for s in expected])
         cv_ms = best_ms(lambda: [opencv(edges) for edges in maps], args.repeats) / len(maps)
         records.append(dict(preset=preset, impl="opencv", batch=1, ms_per_image=cv_ms, ratio_vs_opencv=1.0, **shape))
-        print(f"{preset:6s} {'opencv':>8s} {1:5d} {cv_ms:9.1f} {1.0:7.2f}  {shape['edge_points']}, {shape['segments']}")
+        print(f"{preset:6s} {'opencv':>13s} {1:5d} {cv_ms:9.1f} {1.0:7.2f}  {shape['edge_points']}, {shape['segments']}")
         stacked = torch.from_numpy(np.stack(maps))[:, None]
-        for batch in args.batches:
-            batches = [stacked[i:i + batch] for i in range(0, len(maps), batch)]
-            got = [lines for b in batches for lines in hough_lines_probabilistic(b, **options)]
-            if not all(np.array_equal(g.numpy(), e) for g, e in zip(got, expected)):
-                raise SystemExit(f"{preset}: the torch segments differ from cv2.HoughLinesP's")
-            ms = best_ms(lambda: [hough_lines_probabilistic(b, **options) for b in batches], args.repeats) / len(maps)
-            records.append(dict(preset=preset, impl="torch-cpu", batch=batch, ms_per_image=ms,
-                                ratio_vs_opencv=cv_ms / ms, **shape))
-            print(f"{preset:6s} {'torch':>8s} {batch:5d} {ms:9.1f} {cv_ms / ms:7.2f}")
+        for method in args.methods:
+            for batch in args.batches:
+                batches = [stacked[i:i + batch] for i in range(0, len(maps), batch)]
+
+                def run() -> list[torch.Tensor]:
+                    return [lines for b in batches for lines in hough_lines_probabilistic(b, method=method, **options)]
+
+                if not all(np.array_equal(g.numpy(), e) for g, e in zip(run(), expected)):
+                    raise SystemExit(f"{preset}, method {method}: the torch segments differ from cv2.HoughLinesP's")
+                ms = best_ms(run, args.repeats) / len(maps)
+                records.append(dict(preset=preset, impl="torch-cpu", method=method, batch=batch, ms_per_image=ms,
+                                    ratio_vs_opencv=cv_ms / ms, **shape))
+                print(f"{preset:6s} {'torch ' + method:>13s} {batch:5d} {ms:9.1f} {cv_ms / ms:7.2f}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     meta = dict(view=args.view, torch=torch.__version__, cv2=cv2.__version__, threads=torch.get_num_threads(),
                 machine=platform.machine(), processor=platform.processor())
