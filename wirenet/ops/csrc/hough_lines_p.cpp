@@ -22,10 +22,12 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
+#include <atomic>
 #include <climits>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
+#include <cstring>
 #include <exception>
 #include <stdexcept>
 #include <string>
@@ -127,16 +129,23 @@ struct Walk {
 
 void replay_image(const uint8_t* edges, int height, int width, const Grid& grid, const Options& options,
                   std::vector<int32_t>& segments) {
+  // the mask of edge points not cleared yet is a copy of the map (non-zero: an edge point)
   const size_t pixels = static_cast<size_t>(height) * width;
-  std::vector<uint8_t> mask(pixels);
+  std::vector<uint8_t> mask(edges, edges + pixels);
   std::vector<Point> points;
-  for (int y = 0; y < height; ++y) {
-    const uint8_t* row = edges + static_cast<size_t>(y) * width;
-    for (int x = 0; x < width; ++x) {
-      if (row[x]) {
-        mask[static_cast<size_t>(y) * width + x] = 1;
-        points.push_back({x, y});
+  // row-major, eight bytes at a time past the zeros: a Canny map is mostly empty
+  size_t at = 0;
+  while (at < pixels) {
+    if (at + 8 <= pixels) {
+      uint64_t word;
+      std::memcpy(&word, edges + at, 8);
+      if (word == 0) {
+        at += 8;
+        continue;
       }
+    }
+    for (const size_t end = std::min(at + 8, pixels); at < end; ++at) {
+      if (edges[at]) points.push_back({static_cast<int>(at % width), static_cast<int>(at / width)});
     }
   }
   if (points.empty()) return;
@@ -243,9 +252,11 @@ std::vector<std::vector<int32_t>> hough_lines_p(const py::buffer& edges, const p
   {
     py::gil_scoped_release release;
     const int workers = std::max(1, std::min(threads, batch));
-    // each worker takes every workers-th image: its own mask and accumulator, no shared state
-    auto work = [&](int first) {
-      for (int b = first; b < batch; b += workers) {
+    // each worker takes the next image not taken yet (maps differ in work by 10x and more), with
+    // its own mask and accumulator: the images share nothing
+    std::atomic<int> next{0};
+    auto work = [&](int) {
+      for (int b = next++; b < batch; b = next++) {
         replay_image(data + static_cast<size_t>(b) * height * width, height, width, grid, options, found[b]);
       }
     };
