@@ -587,8 +587,11 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         once per step rather than once per image. Images join a group while its votes stay
         within ``_PAIRS_PER_GROUP`` (a dense map is replayed alone).
 
-        Cost, measured on the twin's 4000 x 3000 edge maps with the paper's parameters (2 CPU
-        threads; ``cv2.HoughLinesP`` in brackets): RtoR, 4.3 k edge points and 7 segments
+        Cost of the loop on four LtoR 4000 x 3000 edge maps of the twin (0-121 k edge points,
+        the paper's parameters, ``python bench/hough_lines_p.py``): 26-40 ms per map one at a
+        time and 15-32 ms in batches of 2 or 4 on 2 threads, where ``cv2.HoughLinesP`` took
+        24-50 ms. Cost of the chunks, measured on the twin's 4000 x 3000 edge maps with the
+        paper's parameters (2 CPU threads; ``cv2.HoughLinesP`` in brackets): RtoR, 4.3 k edge points and 7 segments
         57 ms, 13.7 k points and 11 segments 78 ms (10-17 ms), 36.7 k points and 9 segments
         124 ms (29 ms), one image at a time; LtoR (GCH and GECH), 25-50 k points and 29-85
         segments, 200-245 ms per image one at a time and 150-205 ms in batches of 4 (20-36 ms;
