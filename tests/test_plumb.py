@@ -749,15 +749,16 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
 CONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=14.0)
 
 
-@pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364)])
+@pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364), (1, 750, 402)])
 def test_a_faint_line_of_votes_can_be_asked_for_the_second_looks_confirmation(session, index, seed):
-    """Two LtoR twin frames without a wire whose votes find a line at z 9.6 and 9.2. The second
-    look's lines there fail the rules in both kernels (measured: in seed 335, z 113 and 231, with
-    0.95 of the Laplacian's sum in one quarter of the height; in seed 364, 0.99-1.0 in its
-    strongest quarter of bands). Seed 335's blurred line has positive side lobes (+0.11), as beside
-    a rope's edge; seed 364's has negative ones (-0.04) but a stronger line beside it within the
-    guard. With ``votes_confirm_z_max=14`` neither is taken, with the second look on or off; by
-    default both are."""
+    """Three LtoR twin frames without a wire whose votes find a line at z 9.6, 9.2 and 10.8. The
+    second look's lines there fail the rules in both kernels (measured: in seed 335, z 113 and
+    231, with 0.95 of the Laplacian's sum in its strongest quarter of bands; in seed 364,
+    0.99-1.0; in seed 402, z 72 and 109, 1.0 in both). Seed 335's blurred line has positive side
+    lobes (+0.11), as beside a rope's edge, and so has seed 402's; seed 364's has negative ones
+    (-0.04) but a stronger line beside it within the guard. None is strong and seen along the
+    height in both kernels. With ``votes_confirm_z_max=14`` none is taken, with the second look on
+    or off; by default all three are."""
     blocks, truth = _twin_blocks("LtoR", session, index, seed, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
@@ -784,24 +785,31 @@ def test_a_faint_wire_of_votes_is_confirmed_by_its_thin_line():
     assert math.isnan(float(found["line_z"][0]))  # the second look did not run
 
 
-def test_the_confirmation_of_faint_votes_rejects_a_bright_wire_so_it_is_off():
+def test_the_confirmation_of_faint_votes_keeps_a_bright_wire_seen_along_the_height():
     """Twin seed 16180, RtoL session 4, frame 116: a bright wire (32 grey levels) whose votes reach
     only z 11.7. Its second-look lines reach z 78 and 92 but fail the rules in both kernels, with
     0.73-0.74 of their sums in the strongest quarter of bands and the blurred kernel's side lobes
-    positive (+0.05), as the lines the confirmation is meant to reject: with it, the wire is lost
-    (the second look then finds nothing). This is why ``votes_confirm_z_max`` is off by default."""
+    positive (+0.05), as the lines the confirmation is meant to reject. They are strong and seen
+    along the height in both kernels, which confirms the votes; without that clause
+    (``votes_confirm_strong_z=inf``) the wire is lost (the second look then finds nothing)."""
     blocks, truth = _twin_blocks("RtoL", 4, 116, 16180)
     camera = view_camera("RtoL")
     default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
     assert bool(default["found"][0]) and abs(float(default["x"][0]) - truth["x"]) < 0.1
     assert float(default["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
-    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)["found"][0])
+    confirmed = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)
+    assert bool(confirmed["found"][0]) and float(confirmed["x"][0]) == float(default["x"][0])
+    no_strong_clause = dataclasses.replace(CONFIRMED_VOTES, votes_confirm_strong_z=math.inf)
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=no_strong_clause)["found"][0])
 
 
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
                                         ("line_agreed_other_z_min", -math.inf),
                                         ("line_agreed_noise_z_min", math.nan),
-                                        ("votes_confirm_z_max", math.inf)])
+                                        ("votes_confirm_z_max", math.inf),
+                                        ("votes_confirm_strong_z", math.nan),
+                                        ("votes_confirm_strong_top_share", 0.0),
+                                        ("votes_confirm_strong_top_share", 1.5)])
 def test_bad_agreed_bars(field, bad):
     with pytest.raises(ValueError, match=field):
         PlumbParams(**{field: bad})

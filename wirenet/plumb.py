@@ -301,6 +301,8 @@ class PlumbParams:
     line_agreed_other_z_min: float = 5.0
     line_agreed_noise_z_min: float | None = 7.0
     votes_confirm_z_max: float | None = None
+    votes_confirm_strong_z: float = 50.0
+    votes_confirm_strong_top_share: float = 0.9
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -325,6 +327,12 @@ class PlumbParams:
             raise ValueError(f"line_agreed_noise_z_min must be a finite z or None, got {self.line_agreed_noise_z_min!r}")
         if self.votes_confirm_z_max is not None and not math.isfinite(self.votes_confirm_z_max):
             raise ValueError(f"votes_confirm_z_max must be a finite z or None, got {self.votes_confirm_z_max!r}")
+        if math.isnan(self.votes_confirm_strong_z):
+            raise ValueError(f"votes_confirm_strong_z must be a z (inf: no line is strong enough), "
+                             f"got {self.votes_confirm_strong_z!r}")
+        if not 0 < self.votes_confirm_strong_top_share <= 1:
+            raise ValueError(f"votes_confirm_strong_top_share must be a share in (0, 1], "
+                             f"got {self.votes_confirm_strong_top_share!r}")
         if not math.isfinite(self.line_agreed_other_z_min):
             raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
 
@@ -644,9 +652,14 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     """Whether the second look confirms each image's line of votes at ``x`` ``(B,)``: within 2 px
     of it a line passes the rules of either kernel (:func:`_look_lines`; in the blurred kernel from
     z 5 on), or the blurred kernel's strongest line there is thin, its side lobes negative, and
-    the strongest within the guard."""
+    the strongest within the guard, or the strongest lines there are strong in one kernel
+    (``votes_confirm_strong_z``) and, in both kernels, seen along the height (at most
+    ``votes_confirm_strong_top_share`` of the sum in the strongest quarter of bands) and the
+    strongest within the guard."""
     x0 = torch.round(x).long()
     confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+    both_span = torch.ones_like(confirmed)
+    strong_z: list[torch.Tensor] = []
     states = []
     narrow_from = 5.0
     for kernel in ("laplace", "blurred"):
@@ -658,10 +671,17 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
         width = state["z_all"].shape[1]
         near = (x0[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)  # (B, 5)
         confirmed |= state["passing"].gather(1, near).any(dim=1)
+        strongest = near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
         if state["side_lobe"] is not None:
-            strongest = near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
             thin = (state["side_lobe"] < 0) & state["peak"]
             confirmed |= thin.gather(1, strongest)[:, 0]
+        spanning = state["peak"] & (state["top_share"] <= params.votes_confirm_strong_top_share)
+        strong_z.append(state["z_all"].gather(1, strongest)[:, 0])
+        both_span &= spanning.gather(1, strongest)[:, 0]
+    # A bright wire whose light varies along it can fail every rule but this: strong, and seen
+    # along the height in both kernels (0.73-0.85 of its sum in its strongest quarter of bands),
+    # where a rope gap is a short stretch in at least one of them (0.95-1.0).
+    confirmed |= both_span & (torch.stack(strong_z).amax(dim=0) >= params.votes_confirm_strong_z)
     return confirmed
 
 
@@ -1213,7 +1233,8 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
             along_all[b, x0] = ratio >= params.line_narrowness
     return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all,
             "passing": along_all & peak, "peak": peak, "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
-            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe}
+            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe,
+            "top_share": top_share}
 
 
 def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
