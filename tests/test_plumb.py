@@ -381,10 +381,12 @@ def test_twin_wires_running_beside_a_rope_are_found(index):
 def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
     # LtoR without a wire: two ropes converge, and the thin bright gap between them is a ridge
     # over one quarter of the height, which the votes take for a wire without the quarter rule
+    # (and without the confirmation of faint votes, which rejects seed 117's too)
     image, truth = render_frame("LtoR", 2, 200, seed=seed, with_wire=False)
     camera = view_camera("LtoR")
     tensor = torch.from_numpy(image)[None, None]
-    assert bool(plumb_line(tensor, camera, params=PlumbParams(support_quarter_share=1.0))["found"][0])
+    loose = PlumbParams(support_quarter_share=1.0, votes_confirm_z_max=None)
+    assert bool(plumb_line(tensor, camera, params=loose)["found"][0])
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
@@ -414,11 +416,12 @@ def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, si
 @pytest.mark.parametrize("seed, view, session", [(143, "RtoL", 2), (137, "LtoL", 4)])
 def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, session):
     # twin frames without a wire whose best line reaches z 8-10 with ridge points in 7 of 187 blocks
-    # (every wire the votes found on the twins measured had 13 or more)
+    # (every wire the votes found on the twins measured had 13 or more); the confirmation of faint
+    # votes rejects seed 137's line as well, so it is off in the loose settings
     image, _ = render_frame(view, session, 200, seed=seed, with_wire=False)
     tensor = torch.from_numpy(image)[None, None]
     camera = view_camera(view)
-    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03))
+    loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03, votes_confirm_z_max=None))
     assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
@@ -746,42 +749,41 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
-CONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=14.0)
+UNCONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=None)  # the releases before
 
 
 @pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364), (1, 750, 402)])
-def test_a_faint_line_of_votes_can_be_asked_for_the_second_looks_confirmation(session, index, seed):
+def test_a_faint_line_of_votes_must_be_confirmed_by_the_second_look(session, index, seed):
     """Three LtoR twin frames without a wire whose votes find a line at z 9.6, 9.2 and 10.8. The
     second look's lines there fail the rules in both kernels (measured: in seed 335, z 113 and
     231, with 0.95 of the Laplacian's sum in its strongest quarter of bands; in seed 364,
     0.99-1.0; in seed 402, z 72 and 109, 1.0 in both). Seed 335's blurred line has positive side
     lobes (+0.11), as beside a rope's edge, and so has seed 402's; seed 364's has negative ones
     (-0.04) but a stronger line beside it within the guard. None is strong and seen along the
-    height in both kernels. With ``votes_confirm_z_max=14`` none is taken, with the second look on
-    or off; by default all three are."""
+    height in both kernels. By default (``votes_confirm_z_max=14``) none is taken, with the second
+    look on or off; without the confirmation all three are."""
     blocks, truth = _twin_blocks("LtoR", session, index, seed, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
-    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
-    assert bool(default["found"][0]) and float(default["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
-    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)["found"][0])
+    unconfirmed = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=UNCONFIRMED_VOTES)
+    assert bool(unconfirmed["found"][0]) and float(unconfirmed["z"][0]) < PlumbParams().votes_confirm_z_max
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
     # also with the second look off, as wirenet detect's first pass over a sequence runs
-    no_look = plumb_line_from_blocks(blocks, height=3000, camera=camera,
-                                     params=dataclasses.replace(CONFIRMED_VOTES, line_z_min=None))
+    no_look = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=PlumbParams(line_z_min=None))
     assert not bool(no_look["found"][0]) and math.isnan(float(no_look["line_z"][0]))
 
 
 def test_a_faint_wire_of_votes_is_confirmed_by_its_thin_line():
     """Twin seed 27182, RtoR session 2, frame 0: the votes find the wire at z 9.0. Its line fails
     the along-the-height rules in both kernels (0.77 of its sum in its strongest quarter of bands,
-    measured), but in the blurred kernel its side lobes are negative (-0.35), as a wire's are: with
-    the confirmation asked for, it stays found where the votes put it."""
+    measured), but in the blurred kernel its side lobes are negative (-0.35), as a wire's are: it
+    stays found where the votes put it, as without the confirmation."""
     blocks, truth = _twin_blocks("RtoR", 2, 0, 27182)
     camera = view_camera("RtoR")
-    found = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)
-    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
-    assert bool(found["found"][0]) and float(found["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
-    assert float(found["x"][0]) == float(default["x"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    unconfirmed = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=UNCONFIRMED_VOTES)
+    assert bool(found["found"][0]) and float(found["z"][0]) < PlumbParams().votes_confirm_z_max
+    assert float(found["x"][0]) == float(unconfirmed["x"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
     assert math.isnan(float(found["line_z"][0]))  # the second look did not run
 
 
@@ -794,12 +796,12 @@ def test_the_confirmation_of_faint_votes_keeps_a_bright_wire_seen_along_the_heig
     (``votes_confirm_strong_z=inf``) the wire is lost (the second look then finds nothing)."""
     blocks, truth = _twin_blocks("RtoL", 4, 116, 16180)
     camera = view_camera("RtoL")
-    default = plumb_line_from_blocks(blocks, height=3000, camera=camera)
-    assert bool(default["found"][0]) and abs(float(default["x"][0]) - truth["x"]) < 0.1
-    assert float(default["z"][0]) < CONFIRMED_VOTES.votes_confirm_z_max
-    confirmed = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=CONFIRMED_VOTES)
-    assert bool(confirmed["found"][0]) and float(confirmed["x"][0]) == float(default["x"][0])
-    no_strong_clause = dataclasses.replace(CONFIRMED_VOTES, votes_confirm_strong_z=math.inf)
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    assert float(found["z"][0]) < PlumbParams().votes_confirm_z_max
+    unconfirmed = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=UNCONFIRMED_VOTES)
+    assert float(unconfirmed["x"][0]) == float(found["x"][0])
+    no_strong_clause = PlumbParams(votes_confirm_strong_z=math.inf)
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=no_strong_clause)["found"][0])
 
 

@@ -245,21 +245,27 @@ class PlumbParams:
             and noise z 7.4-7.9 (six, all on photographed walls), the line nearest them without a
             wire 6.8 (a twin frame without one, seed 342, RtoR session 3). ``None``:
             ``line_noise_z_min`` for every line (the releases before).
-        votes_confirm_z_max: off by default (``None``: every line of votes that reaches ``z_min``
-            is taken). Where set (14 was tried), a line of votes under this z must be confirmed
-            by the second look's lines, also where ``line_z_min=None`` turns that look off (as
-            ``wirenet detect``'s first pass over a sequence does): within 2 px of it a line that
-            passes the rules of either kernel, or the blurred kernel's strongest line there thin
-            (its side lobes negative) and the strongest within the guard. A line not confirmed
-            goes to the second look, as a frame without votes does. On the cached twin and wall
-            frames (3,456) the votes took 7 lines under z 14 that are not the wire (5 false
-            detections, 2 wrong lines) and 111 wires; the rule rejects all 7 and keeps every
-            wire, and on 480 fresh twin frames without a wire it removed the one false detection
-            (the votes', seed 402). But on a fresh twin seed (16180) it rejected two bright wires
-            of RtoL session 4 (votes z 9.2 and 11.7, contrast 25 and 32) whose lines fail the
-            rules in both kernels and have positive side lobes (+0.05, +0.11), as the lines it
-            is meant to reject do: that cell would fall from 100 to 75 %. README, "Faint lines
-            of votes".
+        votes_confirm_z_max: a line of votes under this z must be confirmed by the second
+            look's lines, also where ``line_z_min=None`` turns that look off (as ``wirenet
+            detect``'s first pass over a sequence does): within 2 px of it a line that passes the
+            rules of either kernel, or the blurred kernel's strongest line there thin (its side
+            lobes negative) and the strongest within the guard, or a strong line seen along the
+            height in both kernels (``votes_confirm_strong_z``). A line not confirmed goes to the
+            second look, as a frame without votes does. On the cached twin and wall frames
+            (3,456) the votes took 7 lines under z 14 that are not the wire (5 false detections,
+            2 wrong lines) and 111 wires; the rule rejects all 7 and keeps every wire. On fresh
+            sets it removed one false detection (the votes', seed 402, of 960 twin frames without
+            a wire) and changed nothing else (README, "Faint lines of votes"). ``None``: every
+            line of votes that reaches ``z_min`` is taken (the releases before).
+        votes_confirm_strong_z, votes_confirm_strong_top_share: the confirmation's last clause:
+            the strongest line within 2 px reaches ``votes_confirm_strong_z`` in one kernel, and
+            in both kernels it is the strongest within the guard with at most
+            ``votes_confirm_strong_top_share`` of its sum in its strongest quarter of bands. A
+            bright wire whose light varies along it can fail every rule of the second look (twin
+            seed 16180, RtoL session 4: lines of z 78-92, 0.73-0.85 of their sums in that quarter,
+            positive side lobes) while the rope gaps that faint votes find put 0.95-1.0 there in at
+            least one kernel (seeds 335, 364, 402, with lines of z 72-231). ``inf``: no such
+            clause.
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -300,7 +306,7 @@ class PlumbParams:
     line_agreed_z_min: float | None = 9.0
     line_agreed_other_z_min: float = 5.0
     line_agreed_noise_z_min: float | None = 7.0
-    votes_confirm_z_max: float | None = None
+    votes_confirm_z_max: float | None = 14.0
     votes_confirm_strong_z: float = 50.0
     votes_confirm_strong_top_share: float = 0.9
 
@@ -585,7 +591,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & straight & torch.isfinite(x_mid))
-    if params.votes_confirm_z_max is not None:  # off by default
+    if params.votes_confirm_z_max is not None:
         # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
         # line there is what the second look takes for one (README, "Faint lines of votes").
         faint = found & (z < params.votes_confirm_z_max)
