@@ -805,6 +805,20 @@ def test_the_confirmation_of_faint_votes_keeps_a_bright_wire_seen_along_the_heig
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=no_strong_clause)["found"][0])
 
 
+def test_the_strong_clause_asks_for_a_line_clearly_there_not_a_bright_one():
+    """Twin seed 57721, LtoR session 1, frame 27 (a frame of a fresh sequence): the votes find the
+    wire at z 11.8; its second-look lines reach z 40 and 47.5 with 0.78-0.85 of their sums in the
+    strongest quarter of bands. With the strong clause's bar at 30 it is confirmed where the votes
+    put it; with the first bar, 50, it was lost."""
+    blocks, truth = _twin_blocks("LtoR", 1, 27, 57721)
+    camera = view_camera("LtoR")
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    assert float(found["z"][0]) < PlumbParams().votes_confirm_z_max
+    first_bar = PlumbParams(votes_confirm_strong_z=50.0)
+    assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=first_bar)["found"][0])
+
+
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
                                         ("line_agreed_other_z_min", -math.inf),
                                         ("line_agreed_noise_z_min", math.nan),

@@ -264,8 +264,10 @@ class PlumbParams:
             bright wire whose light varies along it can fail every rule of the second look (twin
             seed 16180, RtoL session 4: lines of z 78-92, 0.73-0.85 of their sums in that quarter,
             positive side lobes) while the rope gaps that faint votes find put 0.95-1.0 there in at
-            least one kernel (seeds 335, 364, 402, with lines of z 72-231). ``inf``: no such
-            clause.
+            least one kernel (seeds 335, 364, 402, with lines of z 30-231). The share decides; the
+            bar only asks for a line clearly there. It was 50 first, and a fresh sequence (seed
+            57721, LtoR session 1, frame 27) lost a wire of votes z 11.8 whose lines reach z 40 and
+            47.5, 0.78-0.85 of their sums in that quarter. ``inf``: no such clause.
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -307,7 +309,7 @@ class PlumbParams:
     line_agreed_other_z_min: float = 5.0
     line_agreed_noise_z_min: float | None = 7.0
     votes_confirm_z_max: float | None = 14.0
-    votes_confirm_strong_z: float = 50.0
+    votes_confirm_strong_z: float = 30.0
     votes_confirm_strong_top_share: float = 0.9
 
     def __post_init__(self) -> None:
