@@ -254,9 +254,10 @@ class PlumbParams:
             second look, as a frame without votes does. On the cached twin and wall frames
             (3,456) the votes took 7 lines under z 14 that are not the wire (5 false detections,
             2 wrong lines) and 111 wires; the rule rejects all 7 and keeps every wire. On fresh
-            sets it removed one false detection (the votes', seed 402, of 960 twin frames without
-            a wire) and changed nothing else (README, "Faint lines of votes"). ``None``: every
-            line of votes that reaches ``z_min`` is taken (the releases before).
+            sets (1,440 twin frames without a wire, three twins, walls, two sequences) it removed
+            two false detections (seed 402; a frame of sequence seed 60221) and changed nothing
+            else (README, "Faint lines of votes"). ``None``: every line of votes that reaches
+            ``z_min`` is taken (the releases before).
         votes_confirm_strong_z, votes_confirm_strong_top_share: the confirmation's last clause:
             the strongest line within 2 px reaches ``votes_confirm_strong_z`` in one kernel, and
             in both kernels it is the strongest within the guard with at most
