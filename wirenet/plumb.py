@@ -92,7 +92,7 @@ class PlumbParams:
             lets through exceed 9 % of that step, and 0.1 lost one of those wires; ripple lines
             taken for wires beside the clean walls' steps (``bench/clean_walls.py``) had medians of
             4-12 %. 0.05 took those false detections from 6 to 2 of 96 frames (seeds 1 and 2),
-            and found the same wires on twin-1-256 and on photographed walls (README, "The halo
+            and found the same wires on twin-1-256 and on photographed walls (docs/detector.md, "The halo
             beside a step").
         point_snr: a ridge point votes when its response exceeds this many noise units.
         saturation_snr: votes are ``tanh(response / (saturation_snr * noise))``.
@@ -145,7 +145,7 @@ class PlumbParams:
             (twin seeds 4242, 9, 90210, 2027 and 11-13, mostly session 3) the blurred kernel
             raised the wire's z 1.3-1.6x (e.g. 10.5 -> 17.3, 13.8 -> 20.4, 28.9 -> 38.0). On walls
             whose grain is a few pixels across (gravel, brick) it is the Laplacian that sees a
-            sharp wire (README, "The second look's kernel"). ``line_z_min`` and
+            sharp wire (docs/detector.md, "The second look's kernel"). ``line_z_min`` and
             ``line_noise_z_min`` are each look's. A Laplacian two pixels out, tried first, raised
             the wires as much but also smooth bumps in the shading of ropes (z 14-17 on 4 of 800
             frames without a wire).
@@ -175,7 +175,7 @@ class PlumbParams:
             on cached twin and wall frames, it found 5 more of 436 twin wires (none lost) and the
             same wires on 448 photographed walls, but it also took a rope scene without a wire
             for one (LtoR session 3, z 51.4) in 1,920 twin frames without a wire, where one sign
-            takes none of them (README, "A wire whose sign changes").
+            takes none of them (docs/detector.md, "A wire whose sign changes").
         line_changed_z_min: the bar for a line whose sign changes (with ``line_sign_changes=1``):
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the
@@ -235,7 +235,7 @@ class PlumbParams:
             line, on cached twin and wall frames whose votes found nothing: of the lines reported
             at z 9-14 on frames without a wire (5 twin, 6 photographed walls) or away from the
             wire (1 twin), one had the other kernel's agreement, a straight line along a rope on
-            a wall of seed 1 (z 13.0); the wires gained had it at z 5.4-13.3 (README, "Both
+            a wall of seed 1 (z 13.0); the wires gained had it at z 5.4-13.3 (docs/detector.md, "Both
             kernels at once"). ``None``: every line needs ``line_z_min`` (the releases before).
         line_agreed_noise_z_min: the noise check's bar (``line_noise_z_min``) for such a line, one
             the other kernel agrees with. On white noise through the four cameras a line reaches
@@ -256,7 +256,7 @@ class PlumbParams:
             2 wrong lines) and 111 wires; the rule rejects all 7 and keeps every wire. On fresh
             sets (1,440 twin frames without a wire, three twins, walls, two sequences) it removed
             two false detections (seed 402; a frame of sequence seed 60221) and changed nothing
-            else (README, "Faint lines of votes"). ``None``: every line of votes that reaches
+            else (docs/detector.md, "Faint lines of votes"). ``None``: every line of votes that reaches
             ``z_min`` is taken (the releases before).
         votes_confirm_strong_z, votes_confirm_strong_top_share: the confirmation's last clause:
             the strongest line within 2 px reaches ``votes_confirm_strong_z`` in one kernel, and
@@ -596,7 +596,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
              & straight & torch.isfinite(x_mid))
     if params.votes_confirm_z_max is not None:
         # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
-        # line there is what the second look takes for one (README, "Faint lines of votes").
+        # line there is what the second look takes for one (docs/detector.md, "Faint lines of votes").
         faint = found & (z < params.votes_confirm_z_max)
         if window is not None:
             faint &= ~bounded  # told where to look
@@ -629,7 +629,7 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     with both kernels, per image the found line that clears ``line_z_min`` (or
     ``line_changed_z_min``) by most."""
     # Both kernels: the blurred one sees a wire spread over two pixels, the Laplacian a sharp one on
-    # a wall whose grain is a few pixels across (README, "The second look's kernel").
+    # a wall whose grain is a few pixels across (docs/detector.md, "The second look's kernel").
     kernels = ("laplace", "blurred") if params.line_kernel == "both" else (params.line_kernel,)
     each = [dataclasses.replace(params, line_kernel=kernel) for kernel in kernels]
     agreeing = len(kernels) == 2 and params.line_agreed_z_min is not None
@@ -703,7 +703,7 @@ def _agreement(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
     The two kernels read the same wire differently (the Laplacian its centre, the blurred kernel
     its two-pixel spread and the negative lobes beside it), and a wire passes the along-the-height
     rules in both; a crack, a rope's strand or a stretch of grain that one kernel takes for a line
-    fails them in the other (README, "Both kernels at once").
+    fails them in the other (docs/detector.md, "Both kernels at once").
     """
     seconds = [torch.nn.functional.max_pool1d(
         (state["passing"] & (state["z_all"] >= params.line_agreed_other_z_min)).to(state["z_all"].dtype)[:, None],
@@ -721,7 +721,7 @@ def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: in
     where it is bright and through its side lobe (the other sign, a pixel beside it) where it is
     dark: 1 px off at the middle row. The hypothesis with one change of sign takes both parts in
     their own sign. Only the place moves: whether the line stands out, and its z, stay one sign's
-    (a change of sign is one of 8 tried per line, so noise reaches higher with it: README, "A wire
+    (a change of sign is one of 8 tried per line, so noise reaches higher with it: docs/detector.md, "A wire
     whose sign changes"); the noise check (``line_noise_z_min``) is the reported line's, so a
     one-sign line that stands out but fails it is found where its turned line passes it (twin
     seed 4242, LtoR session 3, frame 402: one sign plumb at noise z 7.98 and 1.0 px off, turned

@@ -605,7 +605,7 @@ def hough_lines_probabilistic(edges: torch.Tensor, *, rho: float = 1.0, theta: f
         threshold. The visiting order takes 8 ms for 36.7 k points, 0.4 s for a million (twice as
         fast as the sequential loop).
         On a CPU the sequential loop (``method="loop"``) does OpenCV's work at OpenCV's speed
-        instead (README, "Speed"). For speed with the same parameters on any device, see
+        instead (docs/speed.md). For speed with the same parameters on any device, see
         :func:`wirenet.ops.segments.hough_segments`.
 
     Example:
