@@ -51,7 +51,9 @@ def _non_negative_int(text: str) -> int:
 def build_parser() -> argparse.ArgumentParser:
     from wirenet.detect import DEFAULT_PRESET, ENGINES, PRESETS
 
-    parser = argparse.ArgumentParser(prog="wirenet", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="wirenet", description="Find a thin plumb wire in camera images, and measure how well it is found.",
+        epilog="Run `wirenet COMMAND --help` for each command's options; the README has worked examples.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     demo = sub.add_parser("demo", help="build a small synthetic twin, run the paper's four methods and wirenet's "
@@ -63,7 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
     demo.add_argument("--seed", type=int, default=2026)
     demo.add_argument("--methods", nargs="+", choices=PRESETS, default=list(PRESETS),
                       help="presets to run: the paper's on the opencv engine, wirenet's on torch (default: all)")
-    demo.add_argument("--no-progress", action="store_true")
+    demo.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in logs)")
 
     synth = sub.add_parser("synth", help="render a synthetic twin of the paper's dataset with labels")
     synth.add_argument("out", type=Path, help="output folder (session*/VIEW/*.jpg and labels.csv)")
@@ -72,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     synth.add_argument("--full", action="store_true", help="the paper's 828/801/805/811 images per camera per session")
     synth.add_argument("--seed", type=int, default=0)
     synth.add_argument("--workers", type=_positive_int, default=None, help="rendering processes (default: up to 2)")
-    synth.add_argument("--no-progress", action="store_true")
+    synth.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in logs)")
 
     detect = sub.add_parser("detect", help="find the wire in image files and folders, one CSV row per file")
     detect.add_argument("paths", nargs="+", help="image files and folders (searched recursively)")
@@ -108,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--overlay-which", default="missed", metavar="missed|all|GLOB",
                         help="which images get an overlay: missed (no wire found; default), all, or a glob "
                              "pattern on the path such as '*session3/LtoR/*'")
-    detect.add_argument("--no-progress", action="store_true")
+    detect.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in logs)")
 
     evaluate = sub.add_parser("evaluate", help="detection rate and error per view x session x method")
     evaluate.add_argument("files", nargs="+", metavar="FILE",
@@ -171,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
     learn.add_argument("--device", default="cpu")
     learn.add_argument("--threads", type=_positive_int, default=1, help="torch CPU threads (default 1)")
-    learn.add_argument("--no-progress", action="store_true")
+    learn.add_argument("--no-progress", action="store_true", help="no progress bar (e.g. in logs)")
     return parser
 
 
