@@ -381,13 +381,16 @@ def test_twin_wires_running_beside_a_rope_are_found(index):
 def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
     # LtoR without a wire: two ropes converge, and the thin bright gap between them is a ridge
     # over one quarter of the height, which the votes take for a wire without the quarter rule
-    # (and without the confirmation of faint votes, which rejects seed 117's too)
+    # (and without the confirmation of faint votes, which rejects seed 117's too, and the check of
+    # sparse votes, which rejects both: their sums sit in one quarter of the bands as well)
     image, truth = render_frame("LtoR", 2, 200, seed=seed, with_wire=False)
     camera = view_camera("LtoR")
     tensor = torch.from_numpy(image)[None, None]
-    loose = PlumbParams(support_quarter_share=1.0, votes_confirm_z_max=None)
+    loose = PlumbParams(support_quarter_share=1.0, votes_confirm_z_max=None, votes_span_support_max=None)
     assert bool(plumb_line(tensor, camera, params=loose)["found"][0])
     assert not bool(plumb_line(tensor, camera)["found"][0])
+    span_only = dataclasses.replace(loose, votes_span_support_max=PlumbParams().votes_span_support_max)
+    assert not bool(plumb_line(tensor, camera, params=span_only)["found"][0])
 
 
 @pytest.mark.parametrize("width, sides", [(4000, 1), (3000, 1), (2000, 2), (1000, 2)])
@@ -749,7 +752,7 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
-UNCONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=None)  # the releases before
+UNCONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=None, votes_span_support_max=None)  # the releases before
 
 
 @pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364), (1, 750, 402)])
@@ -761,7 +764,7 @@ def test_a_faint_line_of_votes_must_be_confirmed_by_the_second_look(session, ind
     lobes (+0.11), as beside a rope's edge, and so has seed 402's; seed 364's has negative ones
     (-0.04) but a stronger line beside it within the guard. None is strong and seen along the
     height in both kernels. By default (``votes_confirm_z_max=14``) none is taken, with the second
-    look on or off; without the confirmation all three are."""
+    look on or off; without the confirmation (and the check of sparse votes) all three are."""
     blocks, truth = _twin_blocks("LtoR", session, index, seed, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
@@ -819,13 +822,42 @@ def test_the_strong_clause_asks_for_a_line_clearly_there_not_a_bright_one():
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera, params=first_bar)["found"][0])
 
 
+def test_a_sparse_line_of_votes_held_in_one_quarter_goes_to_the_second_look():
+    """Twin seed 622, LtoR session 2, frame 780, rendered without a wire (a fresh no-wire set): the
+    votes take the thin gap where two ropes nearly touch at z 19.5 from 17 % of the blocks, and its
+    sum along the height sits wholly in its strongest quarter of bands. The check sends it to the
+    second look, which finds no line; without the check it is a false detection."""
+    blocks, _ = _twin_blocks("LtoR", 2, 780, 622, wire=False)
+    camera = view_camera("LtoR")
+    found = plumb_line_from_blocks(blocks, height=3000, camera=camera)
+    assert not bool(found["found"][0])
+    unchecked = plumb_line_from_blocks(blocks, height=3000, camera=camera,
+                                       params=PlumbParams(votes_span_support_max=None))
+    assert bool(unchecked["found"][0]) and abs(float(unchecked["x"][0]) - 1440.7) < 0.5
+    assert float(unchecked["z"][0]) >= PlumbParams().votes_confirm_z_max
+    assert float(unchecked["support"][0]) < PlumbParams().votes_span_support_max
+
+
+def test_a_sparse_line_of_votes_that_spans_the_height_is_kept():
+    """Twin seed 31415, RtoR session 4, frame 0: the votes find the wire at z 16 from only 10 % of
+    the blocks, the sparsest wire of the cached sets; summed along the height it spreads, so the
+    check keeps it where the votes put it."""
+    blocks, truth = _twin_blocks("RtoR", 4, 0, 31415)
+    found = plumb_line_from_blocks(blocks, height=3000, camera=view_camera("RtoR"))
+    assert bool(found["found"][0]) and abs(float(found["x"][0]) - truth["x"]) < 0.1
+    assert float(found["support"][0]) < PlumbParams().votes_span_support_max
+    assert float(found["z"][0]) >= PlumbParams().votes_confirm_z_max and math.isnan(float(found["line_z"][0]))
+
+
 @pytest.mark.parametrize("field, bad", [("line_agreed_z_min", math.inf), ("line_agreed_z_min", math.nan),
                                         ("line_agreed_other_z_min", -math.inf),
                                         ("line_agreed_noise_z_min", math.nan),
                                         ("votes_confirm_z_max", math.inf),
                                         ("votes_confirm_strong_z", math.nan),
                                         ("votes_confirm_strong_top_share", 0.0),
-                                        ("votes_confirm_strong_top_share", 1.5)])
+                                        ("votes_confirm_strong_top_share", 1.5),
+                                        ("votes_span_support_max", 0.0), ("votes_span_support_max", math.nan),
+                                        ("votes_span_top_share", 1.5)])
 def test_bad_agreed_bars(field, bad):
     with pytest.raises(ValueError, match=field):
         PlumbParams(**{field: bad})

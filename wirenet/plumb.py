@@ -269,6 +269,19 @@ class PlumbParams:
             bar only asks for a line clearly there. It was 50 first, and a fresh sequence (seed
             57721, LtoR session 1, frame 27) lost a wire of votes z 11.8 whose lines reach z 40 and
             47.5, 0.78-0.85 of their sums in that quarter. ``inf``: no such clause.
+        votes_span_support_max, votes_span_top_share: a line of votes at ``votes_confirm_z_max``
+            or more (at any z where that is None) that fewer than ``votes_span_support_max`` of the
+            height's blocks support is
+            summed along the height as well; where the strongest second-look line within 2 px
+            holds more than ``votes_span_top_share`` of its sum in its strongest quarter of bands
+            in either kernel, it is a short structure and goes to the second look like a frame
+            without votes. The votes count blocks with a point on the line, the share weighs them:
+            the gap where two ropes nearly touch (twin seed 622, LtoR session 2, no wire) has
+            points over enough of the height for the votes (z 19.5, support 0.17) and 1.00 of its
+            sum in that quarter in both kernels; the 674 wires the votes find at z 14 or more on
+            the cached twin and wall frames hold at most 0.91 (supports from 0.10). Checking
+            only the sparse lines keeps the cost (both looks, about 0.3 s) to a tenth of the
+            frames with a wire. ``None``: no check (the releases before).
         subpixel: how each ridge point's x is taken between pixels: ``"gaussian"``, the vertex of
             a parabola through the logarithms of its three background-subtracted values (see
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
@@ -312,6 +325,8 @@ class PlumbParams:
     votes_confirm_z_max: float | None = 14.0
     votes_confirm_strong_z: float = 30.0
     votes_confirm_strong_top_share: float = 0.9
+    votes_span_support_max: float | None = 0.3
+    votes_span_top_share: float = 0.95
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -342,6 +357,11 @@ class PlumbParams:
         if not 0 < self.votes_confirm_strong_top_share <= 1:
             raise ValueError(f"votes_confirm_strong_top_share must be a share in (0, 1], "
                              f"got {self.votes_confirm_strong_top_share!r}")
+        if self.votes_span_support_max is not None and not 0 < self.votes_span_support_max <= 1:
+            raise ValueError(f"votes_span_support_max must be a share in (0, 1] or None, "
+                             f"got {self.votes_span_support_max!r}")
+        if not 0 < self.votes_span_top_share <= 1:
+            raise ValueError(f"votes_span_top_share must be a share in (0, 1], got {self.votes_span_top_share!r}")
         if not math.isfinite(self.line_agreed_other_z_min):
             raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
 
@@ -603,6 +623,18 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         if bool(faint.any()):
             found = found.clone()
             found[faint] = _confirmed_by_looks(y[faint], height, camera, params, block, x_mid[faint])
+    if params.votes_span_support_max is not None:
+        # A strong line of votes from few blocks may be a short structure whose points line up
+        # (the gap where two ropes nearly touch): its sum along the height then sits in a quarter
+        # of the bands, where a wire's spreads (docs/detector.md, "Sparse lines of votes").
+        sparse = found & (support_t < params.votes_span_support_max)
+        if params.votes_confirm_z_max is not None:
+            sparse &= z >= params.votes_confirm_z_max  # the fainter ones were confirmed above
+        if window is not None:
+            sparse &= ~bounded  # told where to look
+        if bool(sparse.any()):
+            found = found.clone()
+            found[sparse] = ~_short_along_height(y[sparse], height, camera, params, block, x_mid[sparse])
     again = ~found
     if window is not None:
         again &= ~bounded  # a windowed look has its own, lower threshold
@@ -656,6 +688,31 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
 
 
+#: A line of the second look counts as there for the votes' checks from this z on (the blurred
+#: kernel's narrowness is measured from here too).
+_LOOKS_FROM_Z = 5.0
+
+
+def _both_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                block: int) -> list[dict]:
+    """Both kernels' lines of the second look (:func:`_look_lines`), the Laplacian's first, each
+    passing its rules from z ``_LOOKS_FROM_Z`` on: only which lines pass is asked, not their bars
+    (``line_z_min`` may be None: the look is off)."""
+    states: list[dict] = []
+    for kernel in ("laplace", "blurred"):
+        p = dataclasses.replace(params, line_kernel=kernel, line_z_min=_LOOKS_FROM_Z)
+        states.append(_look_lines(y, height, camera, p, block, narrow_from=_LOOKS_FROM_Z,
+                                  laplace=states[0] if states else None))
+    return states
+
+
+def _strongest_near(state: dict, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The x0s within 2 px of each image's ``x`` ``(B,)``, ``(B, 5)``, and the strongest of them ``(B, 1)``."""
+    width = state["z_all"].shape[1]
+    near = (torch.round(x).long()[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)
+    return near, near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
+
+
 def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
                         block: int, x: torch.Tensor) -> torch.Tensor:
     """Whether the second look confirms each image's line of votes at ``x`` ``(B,)``: within 2 px
@@ -665,22 +722,12 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     (``votes_confirm_strong_z``) and, in both kernels, seen along the height (at most
     ``votes_confirm_strong_top_share`` of the sum in the strongest quarter of bands) and the
     strongest within the guard."""
-    x0 = torch.round(x).long()
     confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
     both_span = torch.ones_like(confirmed)
     strong_z: list[torch.Tensor] = []
-    states = []
-    narrow_from = 5.0
-    for kernel in ("laplace", "blurred"):
-        # only which lines pass is asked, not their bars (line_z_min may be None: the look is off)
-        p = dataclasses.replace(params, line_kernel=kernel, line_z_min=narrow_from)
-        state = _look_lines(y, height, camera, p, block, narrow_from=narrow_from,
-                            laplace=states[0] if states else None)
-        states.append(state)
-        width = state["z_all"].shape[1]
-        near = (x0[:, None] + torch.arange(-2, 3, device=x.device)[None, :]).clamp(0, width - 1)  # (B, 5)
+    for state in _both_looks(y, height, camera, params, block):
+        near, strongest = _strongest_near(state, x)
         confirmed |= state["passing"].gather(1, near).any(dim=1)
-        strongest = near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
         if state["side_lobe"] is not None:
             thin = (state["side_lobe"] < 0) & state["peak"]
             confirmed |= thin.gather(1, strongest)[:, 0]
@@ -692,6 +739,18 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     # where a rope gap is a short stretch in at least one of them (0.95-1.0).
     confirmed |= both_span & (torch.stack(strong_z).amax(dim=0) >= params.votes_confirm_strong_z)
     return confirmed
+
+
+def _short_along_height(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                        block: int, x: torch.Tensor) -> torch.Tensor:
+    """Whether, in either kernel, the strongest second-look line within 2 px of each image's ``x``
+    ``(B,)`` holds more than ``votes_span_top_share`` of its sum in its strongest quarter of bands:
+    a short structure whose ridge points line up, not a wire that spans the frame."""
+    short = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
+    for state in _both_looks(y, height, camera, params, block):
+        _, strongest = _strongest_near(state, x)
+        short |= state["top_share"].gather(1, strongest)[:, 0] > params.votes_span_top_share
+    return short
 
 
 def _agreement(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
