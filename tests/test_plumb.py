@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
@@ -339,6 +339,95 @@ def test_a_wire_bright_above_and_dark_below_is_placed_on_the_wire(seed, kernel):
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
     plain = _line_sum_look(blocks, 600, None, params, _block_size(800, params))
     assert float(line_sum_look(blocks, height=600, params=params)["x"][0]) == float(plain["x"][0])
+
+
+@pytest.mark.parametrize("kernel", ["laplace", "blurred"])
+def test_a_later_look_reuses_an_earlier_looks_response_exactly(frames, kernel):
+    """The turned look (one change of sign) of some images takes the one-sign look's rectified
+    response and band sums instead of computing them again: every output the same to the bit,
+    on a twin batch with and without wires and a mixed subset of it."""
+    from wirenet.plumb import _look_lines, _state_rows
+
+    view = frames[1][0]
+    camera = view_camera(view, scale=SCALE)
+    images = torch.from_numpy(np.stack([f for _, w, wo, _ in frames for f in (w, wo)]))[:, None]
+    blocks = row_blocks(images).float()
+    height, width = images.shape[-2:]
+    block = _block_size(width, PlumbParams())
+    camera = camera.for_image(width, height)
+    one_sign = PlumbParams(line_kernel=kernel)
+    turned = dataclasses.replace(one_sign, line_sign_changes=1)
+    laplace_state = _look_lines(blocks, height, camera, dataclasses.replace(one_sign, line_kernel="laplace"), block)
+    state = _look_lines(blocks, height, camera, one_sign, block, laplace=laplace_state if kernel != "laplace" else None)
+    subset = torch.tensor([5, 0, 2])
+    fresh = _look_lines(blocks[subset], height, camera, turned, block)
+    reused = _look_lines(blocks[subset], height, camera, turned, block, like=_state_rows(state, subset),
+                         laplace=_state_rows(laplace_state, subset))
+    for key, value in fresh.items():
+        if isinstance(value, torch.Tensor):
+            assert torch.equal(value, reused[key]), key
+    assert torch.equal(fresh["lines"].sums, reused["lines"].sums)
+    with pytest.raises(ValueError, match="like holds the"):
+        other = "blurred" if kernel == "laplace" else "laplace"
+        _look_lines(blocks[subset], height, camera, dataclasses.replace(turned, line_kernel=other), block,
+                    like=_state_rows(state, subset))
+
+
+@settings(max_examples=examples(6), deadline=None)
+@example(groups=1, batch=2, rows=60, width=90, max_tilt=0.035, view=None, seed=1)
+@example(groups=3, batch=1, rows=37, width=70, max_tilt=0.02, view="LtoR", seed=2)
+@given(groups=st.sampled_from([1, 3, 8]), batch=st.integers(0, 2), rows=st.integers(1, 60),
+       width=st.integers(1, 90), max_tilt=st.floats(0.0, 0.05), view=st.sampled_from([None, *paper.VIEWS]),
+       seed=st.integers(0, 2 ** 16))
+def test_the_sums_along_lines_loop_equals_the_tensor_operations(groups, batch, rows, width, max_tilt, view, seed):
+    """The second look's sums along lines: wirenet's C++ loop (float32 CPU tensors) and the
+    tensor operations it stands in for give the same sums to the bit, for any band grouping,
+    batch (none included), size, tilt range and camera; with autograd the tensor path is taken."""
+    from wirenet.ops._native import native_available
+    from wirenet.plumb import _line_geometry, _sum_along_lines, _sum_along_lines_tensor
+
+    assert native_available("line_sums")  # this machine builds it; CI too
+    height = rows * 16
+    if view is not None:  # the camera's 4:3 frame, 3 rows of blocks per 64 columns
+        rows, width, height = 3 * math.ceil(rows / 3), 64 * math.ceil(rows / 3), 48 * math.ceil(rows / 3)
+    camera = None if view is None else view_camera(view).for_image(width, height)
+    params = PlumbParams(max_tilt=max_tilt)
+    block = 16
+    _, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
+    generator = torch.Generator().manual_seed(seed)
+    shape = (batch,) if batch else ()
+    response = torch.randn(*shape, rows, width, generator=generator)
+    lines = _line_sums(response if batch else response[None], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt,
+                       groups=groups)
+    phases = lines.phases if batch else lines.phases[0]
+    geometry = _line_geometry(rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt)
+    native = _sum_along_lines(phases, geometry, groups, width)
+    tensor = _sum_along_lines_tensor(phases, geometry, groups, width)
+    assert native.shape == tensor.shape and torch.equal(native, tensor)
+    if batch:
+        assert torch.equal(lines.sums, native)
+    learnable = phases.clone().requires_grad_()
+    summed = _sum_along_lines(learnable, geometry, groups, width)
+    summed.sum().backward()
+    assert summed.grad_fn is not None and torch.equal(summed.detach(), tensor)
+    assert torch.isfinite(learnable.grad).all()
+
+
+def test_the_sums_along_lines_without_the_loop(monkeypatch, frames):
+    """``WIRENET_NATIVE=0``: the detector sums its lines by tensor operations, with the same answers."""
+    from wirenet.ops import _native
+
+    view, with_wire, without, _ = frames[2]
+    camera = view_camera(view, scale=SCALE)
+    images = torch.from_numpy(np.stack([with_wire, without]))[:, None]
+    params = PlumbParams(z_min=math.inf)  # every frame to the second look
+    with_loop = plumb_line(images, camera, params=params)
+    monkeypatch.setenv("WIRENET_NATIVE", "0")
+    assert not _native.native_available("line_sums")
+    without_loop = plumb_line(images, camera, params=params)
+    for key, value in with_loop.items():
+        assert torch.equal(value.nan_to_num(-1.0), without_loop[key].nan_to_num(-1.0)), key
+    assert bool(with_loop["found"][0]) and not bool(with_loop["found"][1])
 
 
 def _rope_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:

@@ -63,6 +63,7 @@ from wirenet.cache import stored
 from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
+from wirenet.ops._native import native_available, native_module
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
 __all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "line_sum_look", "PlumbLineDetector",
@@ -614,6 +615,7 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         straight |= bounded  # told where to look: a faint wire's few points there scatter more
     found = ((z >= z_min) & (support_t >= support_min) & (torch.stack(share) <= params.support_quarter_share)
              & straight & torch.isfinite(x_mid))
+    looked: list[tuple[torch.Tensor, list[dict]]] = []  # the frames the checks below look at, and their looks
     if params.votes_confirm_z_max is not None:
         # A faint line of votes is near what a rope's edge or a stretch of grain gives; the wire's
         # line there is what the second look takes for one (docs/detector.md, "Faint lines of votes").
@@ -622,7 +624,9 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
             faint &= ~bounded  # told where to look
         if bool(faint.any()):
             found = found.clone()
-            found[faint] = _confirmed_by_looks(y[faint], height, camera, params, block, x_mid[faint])
+            states = _both_looks(y[faint], height, camera, params, block)
+            found[faint] = _confirmed_by_looks(states, params, x_mid[faint])
+            looked.append((torch.nonzero(faint, as_tuple=True)[0], states))
     if params.votes_span_support_max is not None:
         # A strong line of votes from few blocks may be a short structure whose points line up
         # (the gap where two ropes nearly touch): its sum along the height then sits in a quarter
@@ -634,15 +638,17 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
             sparse &= ~bounded  # told where to look
         if bool(sparse.any()):
             found = found.clone()
-            found[sparse] = ~_short_along_height(y[sparse], height, camera, params, block, x_mid[sparse])
+            states = _both_looks(y[sparse], height, camera, params, block)
+            found[sparse] = ~_short_along_height(states, params, x_mid[sparse])
+            looked.append((torch.nonzero(sparse, as_tuple=True)[0], states))
     again = ~found
     if window is not None:
         again &= ~bounded  # a windowed look has its own, lower threshold
     line_z = torch.full_like(z, float("nan"))
     if params.line_z_min is not None and bool(again.any()):
-        look = _second_look(y[again], height, camera, params, block)
-        hit = look["found"]
         index = torch.nonzero(again, as_tuple=True)[0]
+        look = _second_look_reusing(y, index, looked, height, camera, params, block)
+        hit = look["found"]
         x_mid, tilt, z = x_mid.clone(), tilt.clone(), z.clone()
         x_mid[index] = torch.where(hit, look["x"], x_mid[index])
         tilt[index] = torch.where(hit, look["tilt"], tilt[index])
@@ -654,12 +660,39 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
             "support": support_t, "found": found, "line_z": line_z}
 
 
+def _second_look_reusing(y: torch.Tensor, index: torch.Tensor, looked: list[tuple[torch.Tensor, list[dict]]],
+                         height: int, camera: CameraModel | None, params: PlumbParams,
+                         block: int) -> dict[str, torch.Tensor]:
+    """:func:`_second_look` of the images ``index`` ``(N,)`` of ``y``, in that order, where the
+    votes' checks already looked at some of them (``looked``: their image indices and
+    :func:`_both_looks`' states of them): those looks are taken again, not computed again."""
+    parts, order = [], []
+    rest = torch.ones(index.numel(), dtype=torch.bool, device=index.device)
+    for images, states in looked:
+        position = torch.nonzero(images[:, None] == index[None, :], as_tuple=True)  # (in images, in index)
+        if position[0].numel() == 0:
+            continue
+        parts.append(_second_look(y[index[position[1]]], height, camera, params, block,
+                                  looked=[_state_rows(state, position[0]) for state in states]))
+        order.append(position[1])
+        rest[position[1]] = False
+    if bool(rest.any()):
+        parts.append(_second_look(y[index[rest]], height, camera, params, block))
+        order.append(torch.nonzero(rest, as_tuple=True)[0])
+    if len(parts) == 1:
+        return parts[0]
+    where = torch.cat(order).argsort()
+    return {key: torch.cat([part[key] for part in parts])[where] for key in parts[0]}
+
+
 def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
-                 block: int) -> dict[str, torch.Tensor]:
+                 block: int, *, looked: list[dict] | None = None) -> dict[str, torch.Tensor]:
     """:func:`_line_sum_look` with each kernel of ``params.line_kernel``, and where a look finds a
     line with one sign all the way down (the default), that line placed by :func:`_placed_as_turned`;
     with both kernels, per image the found line that clears ``line_z_min`` (or
-    ``line_changed_z_min``) by most."""
+    ``line_changed_z_min``) by most. ``looked``: :func:`_both_looks`' states of these images,
+    taken instead of computing a kernel's look again where it holds the same lines and rules
+    (:func:`_as_second_look`)."""
     # Both kernels: the blurred one sees a wire spread over two pixels, the Laplacian a sharp one on
     # a wall whose grain is a few pixels across (docs/detector.md, "The second look's kernel").
     kernels = ("laplace", "blurred") if params.line_kernel == "both" else (params.line_kernel,)
@@ -669,13 +702,16 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     states = []
     for p in each:  # the Laplacian's first: the blurred look measures narrowness in its response
         laplace = states[0] if states and kernels[0] == "laplace" else None
-        states.append(_look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace))
+        earlier = None if looked is None else _as_second_look(looked, p, narrow_from)
+        states.append(earlier if earlier is not None else
+                      _look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace))
     agreed = _agreement(states, params) if agreeing else [None] * len(states)
     looks = []
     for state, p, agreed_lines in zip(states, each, agreed):
         look = _chosen_line(state, p, agreed_lines)
         if params.line_sign_changes == 0 and bool(look["stands_out"].any()):
-            look = _placed_as_turned(look, y, height, camera, p, block)
+            laplace = states[0] if kernels[0] == "laplace" and state is not states[0] else None
+            look = _placed_as_turned(look, state, p, laplace=laplace)
         looks.append(look)
     if len(looks) == 1:
         return looks[0]
@@ -706,6 +742,38 @@ def _both_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params
     return states
 
 
+def _as_second_look(looked: list[dict], params: PlumbParams, narrow_from: float | None) -> dict | None:
+    """The look of ``looked`` (:func:`_both_looks`) with ``params.line_kernel``, as the second
+    look's own of the same images with ``params`` and ``narrow_from`` would be: the same sums and
+    rules, its bars this look's. None where this look would measure the narrowness from another z
+    (then its lines may pass differently)."""
+    state = next(s for s in looked if s["kernel"] == params.line_kernel)
+    if params.line_kernel != "laplace" and params.line_narrowness > 0:
+        def reach(z_min: float) -> float:
+            return z_min if narrow_from is None else min(z_min, narrow_from)
+        if (reach(params.line_z_min), reach(params.line_changed_z_min)) != (
+                _LOOKS_FROM_Z, min(params.line_changed_z_min, _LOOKS_FROM_Z)):
+            return None
+    bar = torch.where(state["changed"].bool(), params.line_changed_z_min, params.line_z_min).to(state["z_all"].dtype)
+    return dict(state, bar=bar)
+
+
+def _state_rows(state: dict, index: torch.Tensor) -> dict:
+    """A look's ``state`` (:func:`_look_lines`) of the images ``index`` only."""
+    if index.numel() == state["z_all"].shape[0] and bool(
+            (index == torch.arange(index.numel(), device=index.device)).all()):
+        return state  # all of them, in order
+    out = dict(state)
+    for key, value in state.items():
+        if key in ("scores", "strength"):  # (changes, B, ...)
+            out[key] = value[:, index]
+        elif key == "lines":
+            out[key] = value._replace(sums=value.sums[index], phases=value.phases[index])
+        elif isinstance(value, torch.Tensor):
+            out[key] = value[index]
+    return out
+
+
 def _strongest_near(state: dict, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
     """The x0s within 2 px of each image's ``x`` ``(B,)``, ``(B, 5)``, and the strongest of them ``(B, 1)``."""
     width = state["z_all"].shape[1]
@@ -713,9 +781,9 @@ def _strongest_near(state: dict, x: torch.Tensor) -> tuple[torch.Tensor, torch.T
     return near, near.gather(1, state["z_all"].gather(1, near).argmax(dim=1, keepdim=True))
 
 
-def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
-                        block: int, x: torch.Tensor) -> torch.Tensor:
-    """Whether the second look confirms each image's line of votes at ``x`` ``(B,)``: within 2 px
+def _confirmed_by_looks(states: list[dict], params: PlumbParams, x: torch.Tensor) -> torch.Tensor:
+    """Whether the second look (``states``: :func:`_both_looks` of the images) confirms each
+    image's line of votes at ``x`` ``(B,)``: within 2 px
     of it a line passes the rules of either kernel (:func:`_look_lines`; in the blurred kernel from
     z 5 on), or the blurred kernel's strongest line there is thin, its side lobes negative, and
     the strongest within the guard, or the strongest lines there are strong in one kernel
@@ -725,7 +793,7 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     confirmed = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
     both_span = torch.ones_like(confirmed)
     strong_z: list[torch.Tensor] = []
-    for state in _both_looks(y, height, camera, params, block):
+    for state in states:
         near, strongest = _strongest_near(state, x)
         confirmed |= state["passing"].gather(1, near).any(dim=1)
         if state["side_lobe"] is not None:
@@ -741,13 +809,13 @@ def _confirmed_by_looks(y: torch.Tensor, height: int, camera: CameraModel | None
     return confirmed
 
 
-def _short_along_height(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
-                        block: int, x: torch.Tensor) -> torch.Tensor:
-    """Whether, in either kernel, the strongest second-look line within 2 px of each image's ``x``
-    ``(B,)`` holds more than ``votes_span_top_share`` of its sum in its strongest quarter of bands:
-    a short structure whose ridge points line up, not a wire that spans the frame."""
+def _short_along_height(states: list[dict], params: PlumbParams, x: torch.Tensor) -> torch.Tensor:
+    """Whether, in either kernel of the second look (``states``: :func:`_both_looks` of the
+    images), the strongest line within 2 px of each image's ``x`` ``(B,)`` holds more than
+    ``votes_span_top_share`` of its sum in its strongest quarter of bands: a short structure whose
+    ridge points line up, not a wire that spans the frame."""
     short = torch.zeros(x.shape[0], dtype=torch.bool, device=x.device)
-    for state in _both_looks(y, height, camera, params, block):
+    for state in states:
         _, strongest = _strongest_near(state, x)
         short |= state["top_share"].gather(1, strongest)[:, 0] > params.votes_span_top_share
     return short
@@ -770,8 +838,8 @@ def _agreement(states: list[dict], params: PlumbParams) -> list[torch.Tensor]:
     return [state["passing"] & seconds[1 - i] & ~state["changed"].bool() for i, state in enumerate(states)]
 
 
-def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: int, camera: CameraModel | None,
-                      params: PlumbParams, block: int) -> dict[str, torch.Tensor]:
+def _placed_as_turned(look: dict[str, torch.Tensor], state: dict, params: PlumbParams, *,
+                      laplace: dict | None = None) -> dict[str, torch.Tensor]:
     """``look``'s lines (found with one sign all the way down) with the x and tilt of the line whose
     sign changes once, where that hypothesis finds a line within 2 px that stands out more.
 
@@ -787,9 +855,16 @@ def _placed_as_turned(look: dict[str, torch.Tensor], y: torch.Tensor, height: in
     18.6 and 0.03 px off). Measured: on twin-1-256, 6 of the second
     look's lines moved, all closer to the wire (mean error 0.86 -> 0.15 px); on seed 4242, 2 (1.02 and
     1.58 -> 0.03 and 0.19 px); on seed 2027, none.
+
+    ``state`` is the look's :func:`_look_lines` state, whose response and band sums the turned
+    look reuses, and ``laplace`` the Laplacian look's state of the same images, for the
+    narrowness (computed again where not given).
     """
     hit = torch.nonzero(look["stands_out"], as_tuple=True)[0]
-    turned = _line_sum_look(y[hit], height, camera, dataclasses.replace(params, line_sign_changes=1), block)
+    turned_params = dataclasses.replace(params, line_sign_changes=1)
+    turned = _chosen_line(_look_lines(state["y"][hit], state["height"], state["camera"], turned_params, state["block"],
+                                      laplace=None if laplace is None else _state_rows(laplace, hit),
+                                      like=_state_rows(state, hit)), turned_params)
     better = (turned["found"] & turned["sign_changed"] & ((turned["x"] - look["x"][hit]).abs() <= 2)
               & (turned["z"] > look["z"][hit]))
     out = dict(look)
@@ -897,7 +972,29 @@ def _line_geometry(rows_v: torch.Tensor, *, y_mid: float, max_tilt: float, band_
 
 def _sum_along_lines(phases: torch.Tensor, geometry: _LineGeometry, groups: int, width: int) -> torch.Tensor:
     """``(..., T, G, W)``: each line's band parts from ``phases`` ``(..., K, 2, nbands, W + 2 pad)``,
-    added up in ``groups`` stretches of the height."""
+    added up in ``groups`` stretches of the height (the bands of each in ascending order).
+
+    For float32 CPU tensors without autograd, wirenet's C++ loop (``csrc/line_sums.cpp``, built on
+    first use) makes the same additions in the same order; elsewhere, or where it cannot be
+    built, :func:`_sum_along_lines_tensor` does: the sums are equal to the bit either way.
+    """
+    nbands = phases.shape[-2]
+    n_groups = min(groups, nbands)
+    if (phases.device.type == "cpu" and phases.dtype == torch.float32
+            and not (phases.requires_grad and torch.is_grad_enabled()) and native_available("line_sums")):
+        flat = phases.detach().contiguous().reshape(-1, *phases.shape[-4:])
+        sums = torch.zeros(flat.shape[0], geometry.tilts.numel(), n_groups, width)
+        group_of = torch.tensor([g for g in range(n_groups)
+                                 for _ in range(math.ceil(g * nbands / n_groups), math.ceil((g + 1) * nbands / n_groups))])
+        native_module("line_sums").sum_along_lines(
+            flat.numpy(), geometry.band_tilt.contiguous().numpy(), geometry.offsets.contiguous().numpy(),
+            geometry.phase.contiguous().numpy(), group_of.numpy(), sums.numpy())
+        return sums.reshape(*phases.shape[:-4], *sums.shape[1:])
+    return _sum_along_lines_tensor(phases, geometry, groups, width)
+
+
+def _sum_along_lines_tensor(phases: torch.Tensor, geometry: _LineGeometry, groups: int, width: int) -> torch.Tensor:
+    """:func:`_sum_along_lines` in tensor operations: one slice added per line and band (any device)."""
     nbands = phases.shape[-2]
     n_groups = min(groups, nbands)
     sums = phases.new_zeros(*phases.shape[:-4], geometry.tilts.numel(), n_groups, width)
@@ -920,7 +1017,7 @@ class _LineSums(NamedTuple):
 
 
 def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, max_tilt: float,
-               band_rows: int = 8, groups: int = 8) -> _LineSums:
+               band_rows: int = 8, groups: int = 8, phases: torch.Tensor | None = None) -> _LineSums:
     """Sums of ``response`` ``(B, R, W)`` along the lines ``x = x0 + t (v - y_mid)`` for every ``x0``
     and tilts up to ``max_tilt`` (spaced so that a line moves by at most a pixel at the top and
     bottom rows), in ``groups`` stretches of the height; ``rows_v`` ``(R,)`` holds the rows' ``v``
@@ -933,19 +1030,23 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     offset at the band's centre rounded to half a pixel (the band sums hold both phases). That is
     ``O(B R W)`` work per band tilt plus ``O(B T nbands W)`` reads, instead of ``O(B T R W)``
     interpolations.
+
+    ``phases``: the band sums of an earlier call on the same response and rows (its
+    ``_LineSums.phases``), which depend on neither ``groups`` nor the lines: only the lines are summed.
     """
     batch, rows, width = response.shape
     geometry = _line_geometry(rows_v, y_mid=y_mid, max_tilt=max_tilt, band_rows=band_rows)
-    band, centre, reach = geometry.band, geometry.centre, geometry.reach
-    nbands = centre.shape[0]
-    padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
-    band_sums = torch.stack([
-        torch.zeros(batch, nbands, width, device=response.device, dtype=response.dtype).index_add_(
-            1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
-        for tau in geometry.band_taus], dim=1)  # (B, K, nbands, W)
-    halves = torch.zeros_like(band_sums)
-    halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
-    phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (geometry.pad, geometry.pad))
+    if phases is None:
+        band, centre, reach = geometry.band, geometry.centre, geometry.reach
+        nbands = centre.shape[0]
+        padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
+        band_sums = torch.stack([
+            torch.zeros(batch, nbands, width, device=response.device, dtype=response.dtype).index_add_(
+                1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
+            for tau in geometry.band_taus], dim=1)  # (B, K, nbands, W)
+        halves = torch.zeros_like(band_sums)
+        halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
+        phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (geometry.pad, geometry.pad))
     sums = _sum_along_lines(phases, geometry, groups, width)
     return _LineSums(sums, geometry.tilts, phases, geometry.band_tilt, geometry.offsets, geometry.phase)
 
@@ -1176,7 +1277,7 @@ def _line_sum_look(y: torch.Tensor, height: int, camera: CameraModel | None, par
 
 
 def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams, block: int, *,
-                narrow_from: float | None = None, laplace: dict | None = None) -> dict:
+                narrow_from: float | None = None, laplace: dict | None = None, like: dict | None = None) -> dict:
     """Every x0's line of the second look with one kernel, for :func:`_chosen_line` to pick from.
 
     Its z ``(B, W)`` (``z_all``), whether it may be the wire (``passing``: it answers along the
@@ -1184,19 +1285,24 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
     straight and narrow), and the bar it must reach (``bar``). The narrowness is measured for the
     passing lines that reach their bar, or ``narrow_from`` where that is lower, in the Laplacian's
     response: ``laplace``'s (the Laplacian look's state of the same images) where given.
+    ``like``: an earlier look's state of these images with this kernel (:func:`_state_rows`),
+    whose response and band sums are taken instead of computed again (they are the same: only
+    the sums along the lines depend on ``line_sign_changes``).
     """
     if params.line_kernel not in KERNEL_TAPS:
         raise ValueError(f"one look takes one kernel, got line_kernel={params.line_kernel!r}")
+    if like is not None and like["kernel"] != params.line_kernel:
+        raise ValueError(f"like holds the {like['kernel']!r} look, not the {params.line_kernel!r} one")
     batch, _, blocks, width = y.shape
     device = y.device
-    steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
-    step_noise = 1.4826 * _row_median(steps)
     isolation = _isolation(width, params)
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
 
     def rectified_response(kernel: str) -> tuple[torch.Tensor, torch.Tensor]:
         """The signed response in units of the frame's noise in the kernel's centre term ``L``,
         rectified; and that noise."""
+        steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
+        step_noise = 1.4826 * _row_median(steps)
         response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True,
                                    kernel=kernel)
         taps = KERNEL_TAPS[kernel]
@@ -1208,11 +1314,11 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                                                     padding_mode="zeros", align_corners=True)[:, 0]
         return rectified, noise
 
-    rectified, noise = rectified_response(params.line_kernel)
+    rectified, noise = (like["rectified"], like["noise"]) if like is not None else rectified_response(params.line_kernel)
     y_mid = (height - 1) / 2
     # the sign may change at a border between eighths of the height: sums by eighth where it may
     lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt,
-                       groups=8 if params.line_sign_changes else 1)
+                       groups=8 if params.line_sign_changes else 1, phases=None if like is None else like["lines"].phases)
     tilts = lines.tilts
     n_tilts = tilts.numel()
     changes = params.line_sign_changes + 1
@@ -1299,7 +1405,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                      / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
             along_all = along_all.clone()
             along_all[b, x0] = ratio >= params.line_narrowness
-    return {"y": y, "height": height, "camera": camera, "block": block, "z_all": z_all,
+    return {"y": y, "height": height, "camera": camera, "block": block, "kernel": params.line_kernel, "z_all": z_all,
             "passing": along_all & peak, "peak": peak, "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
             "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe,
             "top_share": top_share}

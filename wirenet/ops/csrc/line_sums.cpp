@@ -1,0 +1,99 @@
+// The plumb-line detector's sums along lines from band sums, as one loop, for CPU tensors.
+//
+// wirenet.plumb's second look sums its response along every line x = x0 + t (v - v_mid) by
+// bands of rows: a line's sum over a stretch of the height is the sum of its parts in the bands
+// of that stretch, each part one row of the band sums (for the line's band tilt and half-pixel
+// phase) read from the line's offset at the band's centre. The tensor implementation
+// (wirenet.plumb._sum_along_lines_tensor) adds one such slice per line and band, a few thousand
+// small tensor operations per look; this loop does the same float32 additions in the same order
+// (within a stretch the bands in ascending order, starting from zero), so the sums are equal to
+// the bit. Only pybind11 is included, as in hough_lines_p.cpp; buffers come in through the
+// buffer protocol (numpy views of tensors).
+
+#include <pybind11/pybind11.h>
+
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+
+namespace py = pybind11;
+
+namespace {
+
+// format: a struct-module code; "q" also takes "l", which numpy reports for int64 where long is 64 bits
+py::buffer_info checked(const py::buffer& buffer, const char* name, const std::string& format, int ndim) {
+  py::buffer_info info = buffer.request();
+  const bool same = info.format == format || (format == "q" && info.format == "l" && info.itemsize == 8);
+  if (!same || info.ndim != ndim) {
+    throw std::invalid_argument(std::string(name) + " must be a " + std::to_string(ndim) + "-d buffer of format '" +
+                                format + "', got " + std::to_string(info.ndim) + "-d '" + info.format + "'");
+  }
+  py::ssize_t expected = info.itemsize;
+  for (int d = ndim - 1; d >= 0; --d) {
+    if (info.strides[d] != expected && info.shape[d] > 1) {
+      throw std::invalid_argument(std::string(name) + " must be C-contiguous");
+    }
+    expected *= info.shape[d];
+  }
+  return info;
+}
+
+// phases (L, K, 2, nbands, Wp) float32; band_tilt (T,), offsets and phase (T, nbands), group_of
+// (nbands,) int64; out (L, T, G, W) float32, zeros: out[l, i, g] += the parts of line i in the
+// bands of stretch g
+void sum_along_lines(const py::buffer& phases, const py::buffer& band_tilt, const py::buffer& offsets,
+                     const py::buffer& phase, const py::buffer& group_of, const py::buffer& out) {
+  const std::string f32 = py::format_descriptor<float>::format();
+  const std::string i64 = "q";
+  const py::buffer_info src = checked(phases, "phases", f32, 5);
+  const py::buffer_info tilt_info = checked(band_tilt, "band_tilt", i64, 1);
+  const py::buffer_info offset_info = checked(offsets, "offsets", i64, 2);
+  const py::buffer_info phase_info = checked(phase, "phase", i64, 2);
+  const py::buffer_info group_info = checked(group_of, "group_of", i64, 1);
+  py::buffer_info dst = checked(out, "out", f32, 4);
+  if (dst.readonly) throw std::invalid_argument("out must be writable");
+  const py::ssize_t lead = src.shape[0], n_band_tilts = src.shape[1], nbands = src.shape[3], padded = src.shape[4];
+  const py::ssize_t n_tilts = tilt_info.shape[0], n_groups = dst.shape[2], width = dst.shape[3];
+  if (src.shape[2] != 2 || dst.shape[0] != lead || dst.shape[1] != n_tilts || offset_info.shape[0] != n_tilts ||
+      offset_info.shape[1] != nbands || phase_info.shape[0] != n_tilts || phase_info.shape[1] != nbands ||
+      group_info.shape[0] != nbands) {
+    throw std::invalid_argument("phases, band_tilt, offsets, phase, group_of and out do not agree in shape");
+  }
+  const auto* k_of = static_cast<const int64_t*>(tilt_info.ptr);
+  const auto* start = static_cast<const int64_t*>(offset_info.ptr);
+  const auto* half = static_cast<const int64_t*>(phase_info.ptr);
+  const auto* group = static_cast<const int64_t*>(group_info.ptr);
+  for (py::ssize_t i = 0; i < n_tilts; ++i) {
+    if (k_of[i] < 0 || k_of[i] >= n_band_tilts) throw std::invalid_argument("band_tilt out of range");
+    for (py::ssize_t j = 0; j < nbands; ++j) {
+      const py::ssize_t at = i * nbands + j;
+      if (start[at] < 0 || start[at] + width > padded || (half[at] != 0 && half[at] != 1)) {
+        throw std::invalid_argument("offsets or phase out of range");
+      }
+    }
+  }
+  for (py::ssize_t j = 0; j < nbands; ++j) {
+    if (group[j] < 0 || group[j] >= n_groups) throw std::invalid_argument("group_of out of range");
+  }
+  const auto* in = static_cast<const float*>(src.ptr);
+  auto* sums = static_cast<float*>(dst.ptr);
+  py::gil_scoped_release release;
+  for (py::ssize_t l = 0; l < lead; ++l) {
+    for (py::ssize_t i = 0; i < n_tilts; ++i) {
+      for (py::ssize_t j = 0; j < nbands; ++j) {  // ascending: the order of the additions
+        const py::ssize_t at = i * nbands + j;
+        const float* part = in + (((l * n_band_tilts + k_of[i]) * 2 + half[at]) * nbands + j) * padded + start[at];
+        float* total = sums + ((l * n_tilts + i) * n_groups + group[j]) * width;
+        for (py::ssize_t x = 0; x < width; ++x) total[x] += part[x];
+      }
+    }
+  }
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.doc() = "wirenet.plumb's sums along lines from band sums for CPU tensors (see wirenet.plumb._sum_along_lines)";
+  m.def("sum_along_lines", &sum_along_lines, py::arg("phases"), py::arg("band_tilt"), py::arg("offsets"),
+        py::arg("phase"), py::arg("group_of"), py::arg("out"));
+}
