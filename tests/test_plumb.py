@@ -379,12 +379,14 @@ def test_a_later_look_reuses_an_earlier_looks_response_exactly(frames, kernel):
 @given(groups=st.sampled_from([1, 3, 8]), batch=st.integers(0, 2), rows=st.integers(1, 60),
        width=st.integers(1, 90), max_tilt=st.floats(0.0, 0.05), view=st.sampled_from([None, *paper.VIEWS]),
        seed=st.integers(0, 2 ** 16))
-def test_the_sums_along_lines_loop_equals_the_tensor_operations(groups, batch, rows, width, max_tilt, view, seed):
-    """The second look's sums along lines: wirenet's C++ loop (float32 CPU tensors) and the
-    tensor operations it stands in for give the same sums to the bit, for any band grouping,
-    batch (none included), size, tilt range and camera; with autograd the tensor path is taken."""
+def test_the_line_sum_loops_equal_the_tensor_operations(groups, batch, rows, width, max_tilt, view, seed):
+    """The second look's band sums and sums along lines: wirenet's C++ loops (float32 CPU
+    tensors) and the tensor operations they stand in for give the same sums to the bit, for any
+    band grouping, batch (none included), size, tilt range and camera; with autograd the tensor
+    path is taken."""
     from wirenet.ops._native import native_available
-    from wirenet.plumb import _line_geometry, _sum_along_lines, _sum_along_lines_tensor
+    from wirenet.plumb import (_band_sums, _band_sums_tensor, _line_geometry, _sum_along_lines,
+                               _sum_along_lines_tensor)
 
     assert native_available("line_sums")  # this machine builds it; CI too
     height = rows * 16
@@ -397,10 +399,14 @@ def test_the_sums_along_lines_loop_equals_the_tensor_operations(groups, batch, r
     generator = torch.Generator().manual_seed(seed)
     shape = (batch,) if batch else ()
     response = torch.randn(*shape, rows, width, generator=generator)
+    response[..., ::3, : width // 2] = 0.0  # flat stretches, whose zeros keep their sign
+    geometry = _line_geometry(rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt)
+    bands = _band_sums(response if batch else response[None], rows_v, geometry)
+    assert torch.equal(bands.view(torch.int32),
+                       _band_sums_tensor(response if batch else response[None], rows_v, geometry).view(torch.int32))
     lines = _line_sums(response if batch else response[None], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt,
                        groups=groups)
     phases = lines.phases if batch else lines.phases[0]
-    geometry = _line_geometry(rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt)
     native = _sum_along_lines(phases, geometry, groups, width)
     tensor = _sum_along_lines_tensor(phases, geometry, groups, width)
     assert native.shape == tensor.shape and torch.equal(native, tensor)

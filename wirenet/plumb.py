@@ -1037,18 +1037,46 @@ def _line_sums(response: torch.Tensor, rows_v: torch.Tensor, *, y_mid: float, ma
     batch, rows, width = response.shape
     geometry = _line_geometry(rows_v, y_mid=y_mid, max_tilt=max_tilt, band_rows=band_rows)
     if phases is None:
-        band, centre, reach = geometry.band, geometry.centre, geometry.reach
-        nbands = centre.shape[0]
-        padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
-        band_sums = torch.stack([
-            torch.zeros(batch, nbands, width, device=response.device, dtype=response.dtype).index_add_(
-                1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
-            for tau in geometry.band_taus], dim=1)  # (B, K, nbands, W)
+        band_sums = _band_sums(response, rows_v, geometry)  # (B, K, nbands, W)
         halves = torch.zeros_like(band_sums)
         halves[..., :-1] = 0.5 * (band_sums[..., :-1] + band_sums[..., 1:])
         phases = torch.nn.functional.pad(torch.stack([band_sums, halves], dim=2), (geometry.pad, geometry.pad))
     sums = _sum_along_lines(phases, geometry, groups, width)
     return _LineSums(sums, geometry.tilts, phases, geometry.band_tilt, geometry.offsets, geometry.phase)
+
+
+def _band_sums(response: torch.Tensor, rows_v: torch.Tensor, geometry: _LineGeometry) -> torch.Tensor:
+    """``(B, K, nbands, W)``: ``response`` ``(B, R, W)``'s rows summed by bands of
+    ``geometry``, each row read shifted by each band tilt's offset at its distance from the band's
+    centre (:func:`_shift_rows`), the rows of a band added in ascending order.
+
+    For float32 CPU tensors without autograd, wirenet's C++ loop (``csrc/line_sums.cpp``) makes
+    the same products and additions in the same order: the sums are equal to the bit.
+    """
+    batch, _, width = response.shape
+    band, centre = geometry.band, geometry.centre
+    if (response.device.type == "cpu" and response.dtype == torch.float32 and rows_v.dtype == torch.float32
+            and not (response.requires_grad and torch.is_grad_enabled()) and native_available("line_sums")):
+        shift = torch.stack([tau * (rows_v - centre[band]) for tau in geometry.band_taus])  # as _shift_rows takes them
+        nbands = centre.shape[0]
+        low = torch.floor(shift)
+        frac = shift - low
+        sums = torch.zeros(batch, shift.shape[0], nbands, width)
+        native_module("line_sums").band_sums(response.detach().contiguous().numpy(), low.long().numpy(), frac.numpy(),
+                                             (1 - frac).numpy(), band.contiguous().numpy(), sums.numpy())
+        return sums
+    return _band_sums_tensor(response, rows_v, geometry)
+
+
+def _band_sums_tensor(response: torch.Tensor, rows_v: torch.Tensor, geometry: _LineGeometry) -> torch.Tensor:
+    """:func:`_band_sums` in tensor operations (any device)."""
+    batch, _, width = response.shape
+    band, centre, reach = geometry.band, geometry.centre, geometry.reach
+    padded = torch.nn.functional.pad(response, (reach, reach))  # once for every band tilt
+    return torch.stack([
+        torch.zeros(batch, centre.shape[0], width, device=response.device, dtype=response.dtype).index_add_(
+            1, band, _shift_rows(response, tau * (rows_v - centre[band]), padded=padded, before=reach))
+        for tau in geometry.band_taus], dim=1)
 
 
 @lru_cache(maxsize=16)

@@ -12,6 +12,7 @@
 
 #include <pybind11/pybind11.h>
 
+#include <algorithm>
 #include <cstdint>
 #include <stdexcept>
 #include <string>
@@ -90,10 +91,60 @@ void sum_along_lines(const py::buffer& phases, const py::buffer& band_tilt, cons
   }
 }
 
+// response (B, R, W) float32; low (K, R) int64, frac and keep (K, R) float32 (keep = 1 - frac, as
+// float32); band (R,) int64; out (B, K, nbands, W) float32, zeros: for each band tilt k, row r
+// read at x + low + frac by linear interpolation (keep * response[x + low] + frac * response[x +
+// low + 1], 0 where either lies outside the row) and added to out[b, k, band[r]], the rows of a
+// band in ascending order: wirenet.plumb._shift_rows and index_add_ to the bit
+void band_sums(const py::buffer& response, const py::buffer& low, const py::buffer& frac, const py::buffer& keep,
+               const py::buffer& band, const py::buffer& out) {
+  const std::string f32 = py::format_descriptor<float>::format();
+  const py::buffer_info src = checked(response, "response", f32, 3);
+  const py::buffer_info low_info = checked(low, "low", "q", 2);
+  const py::buffer_info frac_info = checked(frac, "frac", f32, 2);
+  const py::buffer_info keep_info = checked(keep, "keep", f32, 2);
+  const py::buffer_info band_info = checked(band, "band", "q", 1);
+  py::buffer_info dst = checked(out, "out", f32, 4);
+  if (dst.readonly) throw std::invalid_argument("out must be writable");
+  const py::ssize_t batch = src.shape[0], rows = src.shape[1], width = src.shape[2];
+  const py::ssize_t n_band_tilts = low_info.shape[0], nbands = dst.shape[2];
+  if (low_info.shape[1] != rows || frac_info.shape[0] != n_band_tilts || frac_info.shape[1] != rows ||
+      keep_info.shape[0] != n_band_tilts || keep_info.shape[1] != rows || band_info.shape[0] != rows ||
+      dst.shape[0] != batch || dst.shape[1] != n_band_tilts || dst.shape[3] != width) {
+    throw std::invalid_argument("response, low, frac, keep, band and out do not agree in shape");
+  }
+  const auto* whole = static_cast<const int64_t*>(low_info.ptr);
+  const auto* f = static_cast<const float*>(frac_info.ptr);
+  const auto* g = static_cast<const float*>(keep_info.ptr);
+  const auto* band_of = static_cast<const int64_t*>(band_info.ptr);
+  for (py::ssize_t r = 0; r < rows; ++r) {
+    if (band_of[r] < 0 || band_of[r] >= nbands) throw std::invalid_argument("band out of range");
+  }
+  const auto* in = static_cast<const float*>(src.ptr);
+  auto* sums = static_cast<float*>(dst.ptr);
+  py::gil_scoped_release release;
+  for (py::ssize_t b = 0; b < batch; ++b) {
+    for (py::ssize_t k = 0; k < n_band_tilts; ++k) {
+      for (py::ssize_t r = 0; r < rows; ++r) {  // ascending: the order of the additions
+        const py::ssize_t at = k * rows + r;
+        const int64_t w = whole[at];
+        const float* row = in + (b * rows + r) * width;
+        float* total = sums + ((b * n_band_tilts + k) * nbands + band_of[r]) * width;
+        // x + w >= 0 and x + w + 1 <= width - 1; elsewhere the part is 0 (and adding it changes nothing)
+        const int64_t first = std::max<int64_t>(0, -w);
+        const int64_t last = std::min<int64_t>(width, width - 1 - w);  // exclusive
+        for (int64_t x = first; x < last; ++x) total[x] += row[x + w] * g[at] + row[x + w + 1] * f[at];
+      }
+    }
+  }
+}
+
 }  // namespace
 
 PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
   m.doc() = "wirenet.plumb's sums along lines from band sums for CPU tensors (see wirenet.plumb._sum_along_lines)";
   m.def("sum_along_lines", &sum_along_lines, py::arg("phases"), py::arg("band_tilt"), py::arg("offsets"),
         py::arg("phase"), py::arg("group_of"), py::arg("out"));
+  m.def("band_sums", &band_sums, py::arg("response"), py::arg("low"), py::arg("frac"), py::arg("keep"),
+        py::arg("band"), py::arg("out"));
 }
