@@ -5,13 +5,14 @@ point sees) costs a tensor implementation many small operations per step; a plai
 same work at OpenCV's speed. Such a loop is built once per machine and torch version by
 :func:`torch.utils.cpp_extension.load` (cached under ``TORCH_EXTENSIONS_DIR``, by default
 ``~/.cache/torch_extensions``), with the C++ compiler that ``torch.compile``'s CPU code uses too.
-It includes pybind11 alone, so a build takes seconds. Where it cannot be built (no compiler, a
+It includes pybind11 alone (and ``csrc/buffers.h``), so a build takes seconds. Where it cannot be built (no compiler, a
 read-only cache) or ``WIRENET_NATIVE=0`` is set, callers use their tensor implementation, which
 gives the same results.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import threading
 import warnings
@@ -45,6 +46,15 @@ def _put_ninja_on_the_path() -> None:
         os.environ["PATH"] = os.pathsep.join([*folders, ninja.BIN_DIR])
 
 
+def _headers_flag() -> str:
+    """A define naming the contents of ``csrc/*.h``: torch rebuilds a cached extension when its
+    source or flags change, and a header's change must count too."""
+    digest = hashlib.sha256()
+    for header in sorted(_SOURCES.glob("*.h")):
+        digest.update(header.name.encode() + b"\0" + header.read_bytes())
+    return f"-DWIRENET_CSRC_HEADERS={digest.hexdigest()[:16]}"
+
+
 def native_module(name: str) -> ModuleType:
     """The compiled module of ``csrc/<name>.cpp``, built on the first call in a process (seconds,
     once per machine: later processes load the cached build).
@@ -64,7 +74,7 @@ def native_module(name: str) -> ModuleType:
 
                 _put_ninja_on_the_path()
                 _BUILT[name] = load(name=f"wirenet_{name}", sources=[str(_SOURCES / f"{name}.cpp")],
-                                    extra_cflags=_FLAGS, verbose=False)
+                                    extra_cflags=[*_FLAGS, _headers_flag()], verbose=False)
                 return _BUILT[name]
             except Exception as error:  # a missing compiler, headers or cache directory
                 _FAILED[name] = f"{type(error).__name__}: {error}".strip()

@@ -38,7 +38,10 @@
 #include <emmintrin.h>
 #endif
 
+#include "buffers.h"
+
 namespace py = pybind11;
+using wirenet::checked;
 
 namespace {
 
@@ -208,22 +211,6 @@ void replay_image(const uint8_t* edges, int height, int width, const Grid& grid,
     }
     if (kept) segments.insert(segments.end(), {ends[0].x, ends[0].y, ends[1].x, ends[1].y});
   }
-}
-
-py::buffer_info checked(const py::buffer& buffer, const char* name, const std::string& format, int ndim) {
-  py::buffer_info info = buffer.request();
-  if (info.format != format || info.ndim != ndim) {
-    throw std::invalid_argument(std::string(name) + " must be a " + std::to_string(ndim) + "-d buffer of format '" +
-                                format + "', got " + std::to_string(info.ndim) + "-d '" + info.format + "'");
-  }
-  py::ssize_t expected = info.itemsize;
-  for (int d = ndim - 1; d >= 0; --d) {
-    if (info.strides[d] != expected && info.shape[d] > 1) {
-      throw std::invalid_argument(std::string(name) + " must be C-contiguous");
-    }
-    expected *= info.shape[d];
-  }
-  return info;
 }
 
 // (B, H, W) uint8 edge maps -> per image the segments' x1, y1, x2, y2 in a flat list

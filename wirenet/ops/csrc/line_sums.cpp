@@ -17,27 +17,12 @@
 #include <stdexcept>
 #include <string>
 
+#include "buffers.h"
+
 namespace py = pybind11;
+using wirenet::checked;
 
 namespace {
-
-// format: a struct-module code; "q" also takes "l", which numpy reports for int64 where long is 64 bits
-py::buffer_info checked(const py::buffer& buffer, const char* name, const std::string& format, int ndim) {
-  py::buffer_info info = buffer.request();
-  const bool same = info.format == format || (format == "q" && info.format == "l" && info.itemsize == 8);
-  if (!same || info.ndim != ndim) {
-    throw std::invalid_argument(std::string(name) + " must be a " + std::to_string(ndim) + "-d buffer of format '" +
-                                format + "', got " + std::to_string(info.ndim) + "-d '" + info.format + "'");
-  }
-  py::ssize_t expected = info.itemsize;
-  for (int d = ndim - 1; d >= 0; --d) {
-    if (info.strides[d] != expected && info.shape[d] > 1) {
-      throw std::invalid_argument(std::string(name) + " must be C-contiguous");
-    }
-    expected *= info.shape[d];
-  }
-  return info;
-}
 
 // phases (L, K, 2, nbands, Wp) float32; band_tilt (T,), offsets and phase (T, nbands), group_of
 // (nbands,) int64; out (L, T, G, W) float32, zeros: out[l, i, g] += the parts of line i in the
