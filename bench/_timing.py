@@ -8,6 +8,18 @@ import time
 from collections.abc import Callable
 
 
+def best_ms(run: Callable[[], None], repeats: int) -> float:
+    """The best of ``repeats`` timed calls of ``run``, in ms, after one untimed call (which pays
+    any compilation or first build)."""
+    run()
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        run()
+        best = min(best, time.perf_counter() - start)
+    return best * 1000
+
+
 def report_best_of(run: Callable[[], None], repeats: int, count: int, *, sync: Callable[[], None] = lambda: None,
                    peak_memory_mb: Callable[[], float] | None = None) -> None:
     """Run ``run`` once (the first call, with any compilation), then ``repeats`` times, and print one

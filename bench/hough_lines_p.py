@@ -22,7 +22,6 @@ import argparse
 import json
 import platform
 import sys
-import time
 from pathlib import Path
 
 import cv2
@@ -34,21 +33,12 @@ sys.path.insert(0, str(ROOT))
 
 from wirenet import paper, reference, synth  # noqa: E402  (after the path set-up, so the checkout is used)
 from wirenet.ops.hough_probabilistic import hough_lines_probabilistic  # noqa: E402
+from _timing import best_ms  # noqa: E402  (beside this script)
 
 
 def edge_maps(view: str, preset: str, frames: list[np.ndarray]) -> list[np.ndarray]:
     camera, params = synth.view_camera(view), reference.paper_params(preset, view)
     return [reference.detect(frame, camera, params, return_debug=True)[1].edges for frame in frames]
-
-
-def best_ms(run, repeats: int) -> float:
-    run()  # the first call (compiles the vote kernel at a new size)
-    best = float("inf")
-    for _ in range(repeats):
-        start = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - start)
-    return best * 1000
 
 
 def main() -> None:
