@@ -1,13 +1,14 @@
 """The project's C++ loops (``wirenet/ops/csrc``), built on first use with torch's extension toolchain.
 
 An algorithm that is sequential by nature (``cv2.HoughLinesP``: each walk changes what every later
-point sees) costs a tensor implementation many small operations per step; a plain loop does the
-same work at OpenCV's speed. Such a loop is built once per machine and torch version by
-:func:`torch.utils.cpp_extension.load` (cached under ``TORCH_EXTENSIONS_DIR``, by default
-``~/.cache/torch_extensions``), with the C++ compiler that ``torch.compile``'s CPU code uses too.
-It includes pybind11 alone (and ``csrc/buffers.h``), so a build takes seconds. Where it cannot be built (no compiler, a
-read-only cache) or ``WIRENET_NATIVE=0`` is set, callers use their tensor implementation, which
-gives the same results.
+point sees) costs a tensor implementation many small operations per step, and so does one made of
+thousands of small slices (the plumb-line detector's sums along lines, ``line_sums``); a plain
+loop does the same work without the cost of each operation. Such a loop is built once per machine
+and torch version by :func:`torch.utils.cpp_extension.load` (cached under
+``TORCH_EXTENSIONS_DIR``, by default ``~/.cache/torch_extensions``), with the C++ compiler that
+``torch.compile``'s CPU code uses too. It includes pybind11 alone (and ``csrc/buffers.h``), so a
+build takes seconds. Where it cannot be built (no compiler, a read-only cache) or
+``WIRENET_NATIVE=0`` is set, callers use their tensor implementation, which gives the same results.
 """
 
 from __future__ import annotations
