@@ -189,6 +189,26 @@ def test_a_worker_crash_costs_one_error_row_and_the_run_goes_on(tmp_path):
     assert all(r["error"] == "" and r["x"] == "20.0000" for i, r in enumerate(rows) if i != 2)
 
 
+def test_a_script_without_a_main_guard_writes_each_row_once(tmp_path):
+    """The decode workers are fresh interpreters that import the main script, so a script that
+    starts the run at import time starts it again in each of them. There the run returns at once
+    with a hint, and the workers go on to decode: one row per file, not one per process."""
+    images = tmp_path / "images"
+    images.mkdir()
+    for i in range(4):
+        cv2.imwrite(str(images / f"{i}.png"), np.full((30, 40), 50 + i, np.uint8))
+    out = tmp_path / "r.csv"
+    script = tmp_path / "run.py"
+    script.write_text("import sys\nfrom wirenet.cli import main\n"
+                      f"sys.argv = ['wirenet', 'detect', {str(images)!r}, '--camera', 'C1', '--out', {str(out)!r}, "
+                      "'--workers', '2', '--no-progress']\nmain()\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert sorted(Path(r["path"]).name for r in _rows(out)) == [f"{i}.png" for i in range(4)]
+    assert done.stderr.count("not run again in a decode worker") == 2, done.stderr
+    assert done.stdout.count("files in") == 1, done.stdout
+
+
 class _LoaderLosingAnImage:
     """Stands in for the DataLoader of ``wirenet.detect``: yields the dataset's items in the
     sampler's order, but raises ``failure`` when it comes to one of ``losing`` (each time that

@@ -211,8 +211,11 @@ def _synth(args, parser) -> int:
     from wirenet.synth import render_twin
 
     start = time.perf_counter()
-    labels = render_twin(args.out, scale=args.scale, per_cell=args.per_cell, seed=args.seed, full=args.full,
-                         progress=not args.no_progress, workers=args.workers)
+    try:
+        labels = render_twin(args.out, scale=args.scale, per_cell=args.per_cell, seed=args.seed, full=args.full,
+                             progress=not args.no_progress, workers=args.workers)
+    except RuntimeError as exc:  # the workers stopped (see render_twin)
+        return _fail(parser, str(exc))
     with open(labels, newline="", encoding="utf-8") as handle:
         count = sum(1 for _ in csv.DictReader(handle))
     print(f"wrote {count} images and {labels} in {time.perf_counter() - start:.1f} s")
@@ -246,6 +249,8 @@ def _detect(args, parser) -> int:
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start
+    if not summary.ran:  # a decode worker importing the caller's script (see run_detect)
+        return 0
     print(f"{summary.files} files in {seconds:.1f} s ({summary.files / seconds if seconds else 0:.2f} img/s): "
           f"{summary.found} found, {summary.errors} unreadable, {summary.skipped} already done -> {args.out}"
           + (f"; {summary.overlays} overlays in {args.overlays}" if args.overlays else ""))

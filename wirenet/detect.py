@@ -57,6 +57,7 @@ class RunSummary:
     errors: int = 0
     overlays: int = 0
     empty_folders: list[str] = field(default_factory=list)
+    ran: bool = True  # False: not run, in a decode worker importing the main script (see run_detect)
 
 
 def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
@@ -288,9 +289,9 @@ def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], N
 
     A worker that dies raises in the loader; the run then goes on from the file it was
     waiting for with one worker and nothing decoded ahead, so that a second failure points at
-    exactly one file, which gets an error row. Workers that cannot start at all (a script that
-    starts a run at import time, without ``if __name__ == "__main__":``) are given up for decoding
-    in this process.
+    exactly one file, which gets an error row. Workers that cannot start at all (a main module
+    that fails when a worker imports it, or a run started from inside a worker's import) are
+    given up for decoding in this process.
     """
     start, careful = 0, False
     while start < len(dataset):
@@ -328,6 +329,15 @@ def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], N
             del loader
 
 
+def _worker_importing_main() -> bool:
+    """Whether this process is a spawned worker still importing the main script (where a script
+    that starts a run at import time, without ``if __name__ == "__main__":``, starts it again)."""
+    import multiprocessing
+
+    # multiprocessing's own check for this state (_check_not_importing_main) reads the same flag
+    return bool(getattr(multiprocessing.current_process(), "_inheriting", False))
+
+
 def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, preset: str = DEFAULT_PRESET,
                engine: str = "torch", device: str = "cpu", camera: CameraModel | None = None,
                view: str | None = None, batch_size: int = 8, workers: int | None = None, progress: bool = True,
@@ -361,11 +371,19 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             on dense edge maps, not OpenCV's segments; see :class:`wirenet.pipeline.PaperSegments`).
 
     Rows are written in the order of the file list (folders depth first, names sorted), whatever
-    the number of workers.
+    the number of workers. The workers are fresh interpreters that import the main script: a
+    script that starts a run at import time runs it again in each of them, where this returns at
+    once (``ran=False``) with a hint to start it under ``if __name__ == "__main__":``.
 
     Raises:
         DataError: a path that does not exist, or no image file at all under ``paths``.
     """
+    if _worker_importing_main():
+        # One of this run's own decode workers, importing a script that starts the run at import
+        # time: a second run here would write every row again. Skipped, the worker goes on to decode.
+        log("wirenet detect: not run again in a decode worker that is importing the main script; "
+            "start the run under `if __name__ == \"__main__\":` so that workers do not import it twice")
+        return RunSummary(ran=False)
     if view is not None and view not in paper.VIEWS:
         raise DataError(f"--view {view!r}: choose one of {', '.join(paper.VIEWS)}")
     if workers is None:
