@@ -418,3 +418,17 @@ def test_frames_without_wire_are_the_frames_rendered_without_one():
     assert render_frame("RtoL", 2, before, scale=0.05, seed=5)[1]["has_wire"]
     with pytest.raises(ValueError):
         frames_without_wire("LtoX", 2)
+
+
+def test_a_script_without_a_main_guard_is_told_what_to_change(tmp_path):
+    """The rendering workers import the main script; one that renders at import time without
+    ``if __name__ == "__main__":`` breaks them. wirenet synth then says so and exits non-zero,
+    rather than ending in the pool's traceback."""
+    script = tmp_path / "run.py"
+    script.write_text("import sys\nfrom wirenet.cli import main\n"
+                      f"sys.argv = ['wirenet', 'synth', {str(tmp_path / 'twin')!r}, '--scale', '0.05', "
+                      "'--per-cell', '1', '--workers', '2', '--no-progress']\nmain()\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    assert 'under `if __name__ == "__main__":`' in done.stderr and "workers=1" in done.stderr
+    assert not (tmp_path / "twin" / "labels.csv").exists()

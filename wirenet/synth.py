@@ -998,6 +998,11 @@ def render_twin(out_dir: str | os.PathLike, *, scale: float = 1.0, per_cell: int
     Returns:
         The path of ``labels.csv``, written atomically once every image is on disk.
 
+    Raises:
+        ValueError: an argument out of its range.
+        RuntimeError: the rendering workers stopped (most often a script without the
+            ``__main__`` guard above); ``labels.csv`` is then not written.
+
     Example:
         >>> import tempfile
         >>> with tempfile.TemporaryDirectory() as out:
@@ -1045,12 +1050,18 @@ def render_twin(out_dir: str | os.PathLike, *, scale: float = 1.0, per_cell: int
                 rows += job(chunk)
                 bar.update(len(chunk))
         else:
-            with concurrent.futures.ProcessPoolExecutor(workers, mp_context=_pool_context(), initializer=_init_worker,
-                                                        initargs=(os.getpid(),)) as pool:
-                futures = {pool.submit(job, chunk): len(chunk) for chunk in _chunks(tasks, 8)}
-                for future in concurrent.futures.as_completed(futures):
-                    rows += future.result()
-                    bar.update(futures[future])
+            try:
+                with concurrent.futures.ProcessPoolExecutor(workers, mp_context=_pool_context(),
+                                                            initializer=_init_worker, initargs=(os.getpid(),)) as pool:
+                    futures = {pool.submit(job, chunk): len(chunk) for chunk in _chunks(tasks, 8)}
+                    for future in concurrent.futures.as_completed(futures):
+                        rows += future.result()
+                        bar.update(futures[future])
+            except concurrent.futures.BrokenExecutor as exc:  # a worker died: BrokenProcessPool
+                raise RuntimeError(
+                    f"the {workers} rendering workers stopped before the twin in {out} was done. Each "
+                    "imports the main script: a script must call render_twin (or wirenet synth) under "
+                    "`if __name__ == \"__main__\":`, or pass workers=1") from exc
 
     order = {(s, v, i): k for k, (s, v, i) in enumerate(tasks)}
     rows.sort(key=lambda row: order[(int(row["session"]), row["view"], int(row["index"]))])
