@@ -290,8 +290,7 @@ def _decode_in_order(dataset: _DecodeFiles, workers: int, log: Callable[[str], N
     A worker that dies raises in the loader; the run then goes on from the file it was
     waiting for with one worker and nothing decoded ahead, so that a second failure points at
     exactly one file, which gets an error row. Workers that cannot start at all (a main module
-    that fails when a worker imports it, or a run started from inside a worker's import) are
-    given up for decoding in this process.
+    that fails when a worker imports it) are given up for decoding in this process.
     """
     start, careful = 0, False
     while start < len(dataset):
