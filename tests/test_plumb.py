@@ -419,6 +419,53 @@ def test_the_line_sum_loops_equal_the_tensor_operations(groups, batch, rows, wid
     assert torch.isfinite(learnable.grad).all()
 
 
+@settings(max_examples=examples(10), deadline=None)
+@example(batch=2, segments=8, width=60, height=400, points=40, max_tilt=0.035, seed=1)
+@example(batch=1, segments=1, width=3, height=32, points=5, max_tilt=0.0, seed=2)
+@example(batch=3, segments=4, width=50, height=160, points=0, max_tilt=0.02, seed=3)
+@given(batch=st.integers(0, 3), segments=st.integers(1, 8), width=st.integers(3, 80),
+       height=st.integers(32, 600), points=st.integers(0, 120), max_tilt=st.floats(0.0, 0.05),
+       seed=st.integers(0, 2 ** 16))
+def test_the_vote_loop_equals_the_tensor_operations(batch, segments, width, height, points, max_tilt, seed):
+    """The votes' C++ loop (float32 CPU tensors) and the dense grid it stands in for give the
+    same scores to the bit: points on whole pixels and in piles (cells whose vote is zero or
+    shared), lines that leave the grid, empty bands and frames, any tilt range; with autograd,
+    or with points out of their (image, band) order, the tensor path is taken."""
+    from wirenet.ops._native import native_available
+    from wirenet.plumb import _vote_scores, _vote_scores_tensor
+
+    assert native_available("votes")  # this machine builds it; CI too
+    generator = torch.Generator().manual_seed(seed)
+    n = batch * points
+    steps = max(1, math.ceil(max_tilt * (height / 2) / 0.5))
+    tilts = torch.linspace(-max_tilt, max_tilt, 2 * steps + 1)
+    pad = math.ceil(max_tilt * height) + 2
+    bins = width + 2 * pad
+    u = torch.rand(n, generator=generator) * (width + 2 * pad) - 1.5 * pad  # some lines leave the grid
+    u[::4] = u[::4].round()  # on a pixel: a vote of zero for the next bin at tilt 0
+    u[1::5] = u[:1]  # a pile of points in the same cells
+    v = torch.rand(n, generator=generator) * (height - 1)
+    weight = torch.rand(n, generator=generator).clamp_min(1e-3)
+    b = torch.arange(batch).repeat_interleave(points)
+    segment = torch.randint(0, segments, (n,), generator=generator)
+    order = torch.argsort(b * segments + segment, stable=True)  # torch.nonzero's order
+    b, segment, u, v, weight = b[order], segment[order], u[order], v[order], weight[order]
+    options = dict(batch=batch, segments=segments, bins=bins, pad=pad, y_mid=(height - 1) / 2,
+                   saturation=0.05 * 23 / segments)
+    native = _vote_scores(b, segment, u, v, weight, tilts, **options)
+    tensor = _vote_scores_tensor(b, segment, u, v, weight, tilts, **options)
+    assert native.shape == tensor.shape == (batch, tilts.numel(), bins)
+    assert torch.equal(native.view(torch.int32), tensor.view(torch.int32))
+    if n > 1:  # out of order: the tensor path, whose sums then come in another order
+        shuffled = [x[torch.randperm(n, generator=generator)] for x in (b, segment, u, v, weight)]
+        assert torch.equal(_vote_scores(*shuffled, tilts, **options), _vote_scores_tensor(*shuffled, tilts, **options))
+    learnable = weight.clone().requires_grad_()
+    scores = _vote_scores(b, segment, u, v, learnable, tilts, **options)
+    scores.sum().backward()
+    assert scores.grad_fn is not None and torch.equal(scores.detach(), tensor)
+    assert torch.isfinite(learnable.grad).all()
+
+
 def test_the_sums_along_lines_without_the_loop(monkeypatch, frames):
     """``WIRENET_NATIVE=0``: the detector sums its lines by tensor operations, with the same answers."""
     from wirenet.ops import _native

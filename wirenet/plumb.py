@@ -553,22 +553,11 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     tilts = torch.linspace(-params.max_tilt, params.max_tilt, 2 * steps + 1, device=device)
     pad = math.ceil(params.max_tilt * height) + 2
     bins = width + 2 * pad
-    x0 = u[:, None] - tilts[None, :] * (v[:, None] - y_mid) + pad  # (N, T)
-    low = torch.floor(x0)
-    frac = x0 - low
-    inside = (low >= 0) & (low <= bins - 2)  # lines through the point that leave the grid get no vote
-    low = low.long().clamp(0, bins - 2)
-    frac = frac * inside
     segments = max(1, min(params.segments, blocks))
     segment = row * segments // blocks
-    base = ((b * segments + segment)[:, None] * tilts.numel()
-            + torch.arange(tilts.numel(), device=device)[None, :]) * bins
-    votes = torch.zeros(batch * segments * tilts.numel() * bins, device=device, dtype=weight.dtype)
-    votes.index_add_(0, (base + low).flatten(), (weight[:, None] * (inside.float() - frac)).flatten())
-    votes.index_add_(0, (base + low + 1).flatten(), (weight[:, None] * frac).flatten())
-    votes = votes.view(batch, segments, tilts.numel(), bins)
     saturation = params.segment_saturation * blocks / segments
-    scores = votes.div_(saturation).tanh_().sum(dim=1)  # (B, T, bins); in place: the grid is large
+    scores = _vote_scores(b, segment, u, v, weight, tilts, batch=batch, segments=segments, bins=bins, pad=pad,
+                          y_mid=y_mid, saturation=saturation)
 
     profile, best_tilt = scores.max(dim=1)  # (B, bins)
     profile[:, :pad] = 0  # the wire crosses the middle row inside the frame
@@ -658,6 +647,72 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         found[index] = hit
     return {"x": torch.where(found, x_mid, torch.full_like(x_mid, float("nan"))), "tilt": tilt, "z": z,
             "support": support_t, "found": found, "line_z": line_z}
+
+
+def _vote_scores(b: torch.Tensor, segment: torch.Tensor, u: torch.Tensor, v: torch.Tensor, weight: torch.Tensor,
+                 tilts: torch.Tensor, *, batch: int, segments: int, bins: int, pad: int, y_mid: float,
+                 saturation: float) -> torch.Tensor:
+    """``(B, T, bins)``: the votes of the points ``(N,)`` (image ``b``, height band ``segment``,
+    undistorted ``u``, ``v``, ``weight``; in ``torch.nonzero``'s order) for the lines ``x0 + t (v -
+    y_mid)`` at ``tilts`` ``(T,)`` and ``x0`` bins offset by ``pad``, each point's vote split
+    between the two nearest bins, saturated per band (``tanh(votes / saturation)``) and summed
+    over the ``segments`` bands.
+
+    For float32 CPU tensors without autograd, wirenet's C++ loop (``csrc/votes.cpp``, built on
+    first use) votes one band and tilt at a time and saturates only the cells that got a vote; elsewhere,
+    or where it cannot be built, :func:`_vote_scores_tensor` fills the whole grid. The scores are
+    equal to the bit either way.
+    """
+    points = (u, v, weight)
+    if (u.device.type == "cpu" and all(p.dtype == torch.float32 for p in points)
+            and not (torch.is_grad_enabled() and any(p.requires_grad for p in points))
+            and bool(torch.isfinite(torch.stack(points)).all()) and native_available("votes")
+            and bool(((b * segments + segment).diff() >= 0).all())):  # the loop reads each band's points at once
+        n_tilts = tilts.numel()
+        counts = torch.bincount(b * segments + segment, minlength=batch * segments)
+        starts = torch.cat([counts.new_zeros(1), counts.cumsum(0)])
+        # each band's distinct cells: at most two per point and tilt, and at most the band's grid
+        cap = int(torch.clamp(2 * counts * n_tilts, max=n_tilts * bins).sum())
+        cap_padded = -(-cap // 64) * 64  # tanh_ below takes only whole vectors (bits as on the grid)
+        positions = torch.empty(cap_padded, dtype=torch.int32)
+        values = torch.empty(cap_padded)
+        scratch = torch.zeros(bins)
+        votes = native_module("votes")
+        written = votes.collect_votes(u.detach().contiguous().numpy(), v.detach().contiguous().numpy(),
+                                      weight.detach().contiguous().numpy(), starts.numpy(),
+                                      tilts.contiguous().numpy(), float(y_mid), int(pad), int(bins), int(segments),
+                                      float(saturation), scratch.numpy(), positions.numpy(), values.numpy())
+        whole = -(-written // 64) * 64
+        values[written:whole] = 0
+        values[:whole].tanh_()
+        scores = torch.zeros(batch * n_tilts * bins)
+        votes.add_saturated(positions[:written].numpy(), values[:written].numpy(), scores.numpy())
+        return scores.view(batch, n_tilts, bins)
+    return _vote_scores_tensor(b, segment, u, v, weight, tilts, batch=batch, segments=segments, bins=bins,
+                               pad=pad, y_mid=y_mid, saturation=saturation)
+
+
+def _vote_scores_tensor(b: torch.Tensor, segment: torch.Tensor, u: torch.Tensor, v: torch.Tensor,
+                        weight: torch.Tensor, tilts: torch.Tensor, *, batch: int, segments: int, bins: int,
+                        pad: int, y_mid: float, saturation: float) -> torch.Tensor:
+    """:func:`_vote_scores` in tensor operations, on the whole ``(B, segments, T, bins)`` grid (any device)."""
+    x0 = u[:, None] - tilts[None, :] * (v[:, None] - y_mid) + pad  # (N, T)
+    low = torch.floor(x0)
+    frac = x0 - low
+    inside = (low >= 0) & (low <= bins - 2)  # lines through the point that leave the grid get no vote
+    low = low.long().clamp(0, bins - 2)
+    frac = frac * inside
+    base = ((b * segments + segment)[:, None] * tilts.numel()
+            + torch.arange(tilts.numel(), device=u.device)[None, :]) * bins
+    votes = torch.zeros(batch * segments * tilts.numel() * bins, device=u.device, dtype=weight.dtype)
+    votes.index_add_(0, (base + low).flatten(), (weight[:, None] * (inside.float() - frac)).flatten())
+    votes.index_add_(0, (base + low + 1).flatten(), (weight[:, None] * frac).flatten())
+    saturated = votes.view(batch, segments, tilts.numel(), bins).div_(saturation).tanh_()  # in place: the grid is large
+    # the bands added in ascending order (Tensor.sum's order depends on the shape and the threads)
+    scores = saturated[:, 0].clone()
+    for band in range(1, segments):
+        scores += saturated[:, band]
+    return scores
 
 
 def _second_look_reusing(y: torch.Tensor, index: torch.Tensor, looked: list[tuple[torch.Tensor, list[dict]]],
