@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from wirenet import paper
 from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sum_look, _line_sums,
-                           _rectifying_grid, _ridge_response, _split_scores, detect_plumb, line_sum_look,
+                           _rectifying_grid, _ridge_response, _split_border, _split_scores, detect_plumb, line_sum_look,
                            plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
@@ -265,7 +265,8 @@ def _reference_split_scores(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 @given(bands=st.integers(1, 12), width=st.integers(1, 6), seed=st.integers(0, 2 ** 16))
 def test_split_scores_equal_every_split_tried(bands, width, seed):
     parts = np.random.default_rng(seed).normal(size=(2, bands, width))
-    total, changed, split = _split_scores(torch.from_numpy(parts))
+    total, changed = _split_scores(torch.from_numpy(parts))
+    split = _split_border(torch.from_numpy(parts))
     want_total, want_changed = _reference_split_scores(parts)
     np.testing.assert_allclose(total.numpy(), want_total, rtol=1e-12, atol=1e-12)
     np.testing.assert_allclose(changed.numpy(), want_changed, rtol=1e-12, atol=1e-12)

@@ -1268,21 +1268,31 @@ def _band_parts(lines: _LineSums, tilt_index: torch.Tensor, shift: int = 0) -> t
     batch, _, _, nbands, padded = lines.phases.shape
     width = tilt_index.shape[1]
     device = tilt_index.device
-    band = torch.arange(nbands, device=device)[None, :, None]
-    x0 = (torch.arange(width, device=device) + shift).clamp(0, width - 1)[None, None, :]
-    t = tilt_index[:, None, :]  # (B, 1, W)
-    flat = (((lines.band_tilt[t] * 2 + lines.phase[t, band]) * nbands + band) * padded + lines.offsets[t, band] + x0)
+    band = torch.arange(nbands, device=device)[None, :]
+    # (T, nbands): where each line's slice of each band starts in the flattened phases (per tilt:
+    # a small table, indexed once per x0 rather than computed for every x0 and band)
+    start = ((lines.band_tilt[:, None] * 2 + lines.phase) * nbands + band) * padded + lines.offsets
+    x0 = (torch.arange(width, device=device) + shift).clamp(0, width - 1)
+    flat = start[tilt_index].transpose(1, 2) + x0  # (B, nbands, W)
     return lines.phases.reshape(batch, -1).gather(1, flat.reshape(batch, -1)).reshape(batch, nbands, width)
 
 
-def _split_scores(parts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """A line's scores from its parts down the height ``(..., G, W)``: ``|sum|``; the best
-    ``|sum above| + |sum below|`` over the parts' borders (the line's sign may change once); and
-    after which part it changes (``G - 1``: it does not). ``(..., W)`` each."""
+def _split_scores(parts: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """A line's scores from its parts down the height ``(..., G, W)``: ``|sum|``, and the best
+    ``|sum above| + |sum below|`` over the parts' borders (the line's sign may change once).
+    ``(..., W)`` each."""
     prefix = parts.cumsum(dim=-2)
     total = prefix[..., -1:, :]
-    changed, split = (prefix.abs() + (total - prefix).abs()).max(dim=-2)
-    return total[..., 0, :].abs(), changed, split
+    # amax, not max: the border is not wanted here, and finding it costs max five times the sums
+    return total[..., 0, :].abs(), (prefix.abs() + (total - prefix).abs()).amax(dim=-2)
+
+
+def _split_border(parts: torch.Tensor) -> torch.Tensor:
+    """``(..., W)``: after which of its parts ``(..., G, W)`` a line's sign changes for
+    :func:`_split_scores`'s best score (the first such border; ``G - 1``: it does not change)."""
+    prefix = parts.cumsum(dim=-2)
+    total = prefix[..., -1:, :]
+    return (prefix.abs() + (total - prefix).abs()).max(dim=-2).indices
 
 
 def line_sum_look(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
@@ -1412,7 +1422,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
         if changes == 1:
             scores[0, :, first:first + chunk] = groups.sum(dim=2).abs()
         else:
-            scores[:, :, first:first + chunk] = torch.stack(_split_scores(groups)[:2])
+            scores[:, :, first:first + chunk] = torch.stack(_split_scores(groups))
     # Each hypothesis (one sign all the way down; one change of sign) in standard deviations of
     # its own profile over the frame; a line takes the likelier.
     strength, tilt_of = scores.detach().max(dim=2)  # (changes, B, W)
@@ -1431,7 +1441,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
     nbands, n_groups = part.shape[1], lines.sums.shape[2]
     group = torch.arange(nbands, device=device) * n_groups // nbands
     grouped = torch.zeros(batch, n_groups, width, device=device, dtype=part.dtype).index_add_(1, group, part)
-    split = torch.where(changed.bool(), _split_scores(grouped)[2], torch.full_like(changed, n_groups - 1))
+    split = torch.where(changed.bool(), _split_border(grouped), torch.full_like(changed, n_groups - 1))
     prefix = grouped.cumsum(dim=1)
     above = prefix.gather(1, split[:, None])  # (B, 1, W)
     below = prefix[:, -1:] - above
@@ -1534,7 +1544,7 @@ def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None =
         scale = _line_noise(camera, height, width, block, params.max_tilt,
                             params.line_kernel).to(device=device, dtype=scores.dtype)
         own = scores.detach() / scale
-        own_median, own_spread = _line_profile_scale(own.max(dim=2).values[..., edge:width - edge].flatten(0, 1))
+        own_median, own_spread = _line_profile_scale(own.amax(dim=2)[..., edge:width - edge].flatten(0, 1))
         own_median, own_spread = own_median.view(changes, batch), own_spread.view(changes, batch)
         at_x0 = changed.gather(1, x0[:, None])[:, 0]
         images = torch.arange(batch, device=device)
