@@ -420,6 +420,43 @@ def test_the_line_sum_loops_equal_the_tensor_operations(groups, batch, rows, wid
     assert torch.isfinite(learnable.grad).all()
 
 
+def _reference_band_parts(lines, tilt_index: np.ndarray, shift: int) -> np.ndarray:
+    """Each band's part of the line through every ``x0 + shift`` at tilt ``tilt_index[b, x0]``, read
+    from the band sums one cell at a time."""
+    phases = lines.phases.numpy()
+    batch, _, _, nbands, _ = phases.shape
+    width = tilt_index.shape[1]
+    out = np.zeros((batch, nbands, width), dtype=phases.dtype)
+    for b in range(batch):
+        for x0 in range(width):
+            t = tilt_index[b, x0]
+            for band in range(nbands):
+                at = int(lines.offsets[t, band]) + min(max(x0 + shift, 0), width - 1)
+                out[b, band, x0] = phases[b, int(lines.band_tilt[t]), int(lines.phase[t, band]), band, at]
+    return out
+
+
+@settings(max_examples=examples(10), deadline=None)
+@given(batch=st.integers(1, 2), rows=st.integers(1, 40), width=st.integers(1, 30), max_tilt=st.floats(0.0, 0.05),
+       shift=st.sampled_from([-2, 0, 2]), seed=st.integers(0, 2 ** 16))
+def test_band_parts_are_the_parts_the_line_sums_add(batch, rows, width, max_tilt, shift, seed):
+    """A line's band parts (read for every x0 at its own tilt) are the band sums' cells the line
+    passes, and the parts at one tilt add up to that tilt's line sums."""
+    from wirenet.plumb import _band_parts
+
+    height = rows * 16
+    _, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, height, width, 16))
+    generator = torch.Generator().manual_seed(seed)
+    response = torch.randn(batch, rows, width, generator=generator)
+    lines = _line_sums(response, rows_v, y_mid=(height - 1) / 2, max_tilt=max_tilt, groups=1)
+    tilt_index = torch.randint(0, lines.tilts.numel(), (batch, width), generator=generator)
+    parts = _band_parts(lines, tilt_index, shift)
+    assert torch.equal(parts, torch.from_numpy(_reference_band_parts(lines, tilt_index.numpy(), shift)))
+    for t in {0, lines.tilts.numel() // 2, lines.tilts.numel() - 1}:
+        at_t = _band_parts(lines, torch.full((batch, width), t), 0).sum(dim=1)
+        torch.testing.assert_close(at_t, lines.sums[:, t, 0], rtol=1e-5, atol=1e-4)
+
+
 @settings(max_examples=examples(10), deadline=None)
 @example(batch=2, segments=8, width=60, height=400, points=40, max_tilt=0.035, seed=1)
 @example(batch=1, segments=1, width=3, height=32, points=5, max_tilt=0.0, seed=2)
