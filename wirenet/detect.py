@@ -184,8 +184,10 @@ def default_workers() -> int:
     """Decode processes for a run: one per core, 1 to 4.
 
     On 2 cores, 64 full-size twin JPEGs took 9.1 s decoded in-process, 8.8 s with one worker and
-    5.9 s with two: decoding (about 80 ms an image) is as slow as the detector, so it needs a core
-    of its own and the detector's waits are filled by the second worker.
+    5.9 s with two when decoding (about 80 ms an image on that machine) was as slow as the
+    detector. On the present one (decoding 21 ms, the detector about 45 ms a frame) the 128 frames
+    of ``bench/full_run.py --full-count 128`` took 7.9-8.7 s in-process, 7.2-7.6 s with one worker
+    and 7.6-7.7 s with two: the detector sets the pace, and the second worker costs nothing.
     """
     return max(1, min(4, os.cpu_count() or 1))
 
