@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -71,8 +72,23 @@ def test_plumb_engine_equals_the_detector_on_whole_images():
     import torch
 
     prepared = [engine.prepare(torch.from_numpy(image)) for image in images]
+    assert all(p[2] is None for p in prepared)  # no camera: the engine's call detects
     assert engine(prepared, CAMERA, "RtoR") == detect_plumb(images, CAMERA)
     assert [round(d.x) for d in engine(prepared, CAMERA, "RtoR")] == [100, 140, 180]
+
+
+class _BatchesOnly(PlumbEngine):
+    """The default engine with every frame detected in its call, on the batch (none in the workers)."""
+
+    prepare_takes_camera = False
+
+
+@pytest.mark.parametrize("track", [True, False])
+def test_frames_detected_alone_in_the_workers_give_the_rows_of_batches(twin, tmp_path, track):
+    quiet = dict(workers=2, batch_size=4, progress=False, log=lambda m: None)
+    run_detect([twin], out=tmp_path / "alone.csv", detector=PlumbEngine(track=track), **quiet)
+    run_detect([twin], out=tmp_path / "batches.csv", detector=_BatchesOnly(track=track), **quiet)
+    assert _rows(tmp_path / "alone.csv") == _rows(tmp_path / "batches.csv")
 
 
 @pytest.fixture(scope="module")
@@ -361,6 +377,30 @@ def _faint_frame(amplitude: float, seed: int, x: float = 400.3) -> np.ndarray:
 
 
 FLAT_800 = CameraModel(fx=800.0, fy=800.0, cx=399.5, cy=299.5, name="flat", width=800, height=600)
+
+
+def test_frames_detected_alone_in_prepare_give_the_answers_of_the_call():
+    """Given the file's camera, prepare (in a decode worker) detects the frame on its own; the
+    engine's call takes those answers only for the same camera and the same order of looks."""
+    import torch
+
+    # clear; found by the second look only; no wire (each off the centre, where distortion moves it)
+    frames = [_faint_frame(14.0, 100, x=150.3), _faint_frame(7.0, 0, x=150.3), _faint_frame(0.0, 20)]
+    images = np.stack(frames)
+    distorted = replace(FLAT_800, k1=-0.3, name="distorted")
+    want = detect_plumb(images, FLAT_800)
+    assert [d.found for d in want] == [True, True, False]
+    assert detect_plumb(images, distorted) != want
+    paths = [f"seq/{i:05d}.png" for i in range(3)]
+    for track in (False, True):
+        engine = PlumbEngine(track=track)
+        alone = [engine.prepare(torch.from_numpy(frame), FLAT_800) for frame in frames]
+        assert all(p[2] is not None and p[2].camera == FLAT_800 for p in alone)
+        assert engine(alone, FLAT_800, "RtoR") == want  # without paths: no prior, the whole detector
+        assert engine(alone, distorted, "RtoR") == detect_plumb(images, distorted)
+        batches = _BatchesOnly(track=track)
+        assert engine(alone, FLAT_800, "RtoR", paths) == batches([batches.prepare(torch.from_numpy(frame))
+                                                                  for frame in frames], FLAT_800, "RtoR", paths)
 
 
 def test_sequence_prior_finds_faint_frames_after_a_clear_one_and_resumes_exactly(tmp_path):

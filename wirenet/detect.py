@@ -8,10 +8,10 @@ A file that cannot be used gets a row with ``error`` set; the run goes on. The d
 carries a sequence prior across the numbered frames of a folder (:mod:`wirenet.track`).
 
 Files are decoded in ``torch.utils.data`` worker processes while the engine runs, in the order of
-the file list; an engine may also do its first, data-reducing step there (the plumb detector's row
-blocks: 16x less data to hand over). At most ``workers x 2`` decoded images are in flight, so
-memory does not grow with the dataset. A worker that dies (a decoder crash) is replaced; the file
-it was on gets an error row.
+the file list; an engine may also do its first steps there (the plumb detector's row blocks,
+16x less data to hand over, and on CPU its detection of each frame on its own, so that both
+cores detect). About a batch of decoded images is in flight, so memory does not grow with the
+dataset. A worker that dies (a decoder crash) is replaced; the file it was on gets an error row.
 """
 
 from __future__ import annotations
@@ -44,8 +44,9 @@ DEFAULT_PRESET = "wirenet"
 DEFAULT_VIEW = "RtoR"
 
 #: ``(images of one size, their camera, their view) -> one Detection per image``. The images are
-#: ``(H, W)`` uint8 arrays, or, for an engine with a ``prepare(image: (H, W) uint8 tensor)`` method,
-#: what ``prepare`` made of each image in the decode workers.
+#: ``(H, W)`` uint8 arrays, or, for an engine with a ``prepare(image: (H, W) uint8 tensor, camera)``
+#: method, what ``prepare`` made of each image in the decode workers (``camera``: the file's
+#: camera before it is matched to the image's size).
 Engine = Callable[[list, CameraModel, str], list[Detection]]
 
 
@@ -116,18 +117,33 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
     return run_pipeline
 
 
+@dataclass(frozen=True)
+class _FrameAlone:
+    """What :meth:`PlumbEngine.prepare` found in one frame on its own, in a decode worker."""
+
+    camera: CameraModel  # the camera matched to the frame: the call must be given the same
+    votes_only: bool  # the sequence prior's order: the second look left to the call, made ahead in ``look``
+    first: Detection  # the votes (votes_only) or the whole detector
+    look: Detection | None  # the second look, where votes_only and the votes found nothing
+
+
 class PlumbEngine:
     """The plumb-line detector as an engine whose row blocks are made in the decode workers.
 
-    ``prepare`` (in a worker) averages the rows in blocks, :func:`wirenet.plumb.row_blocks`;
-    calling the engine runs :func:`wirenet.plumb.plumb_line_from_blocks` on a batch of them. The
-    answers are bit-identical to :func:`wirenet.plumb.detect_plumb` on the whole images, except
-    where the sequence prior (``track``, :mod:`wirenet.track`) found a wire that the frame alone
-    did not show clearly enough: a frame without a wire, a few frames after one, is looked at
-    again within a few pixels of it. ``observe`` feeds it the rows of a resumed run.
+    ``prepare`` (in a worker) averages the rows in blocks, :func:`wirenet.plumb.row_blocks`, and
+    on CPU, given the file's camera, detects the wire in that frame on its own; calling the engine
+    takes those answers (the detector gives each frame the same bits in a batch or alone) or runs
+    :func:`wirenet.plumb.plumb_line_from_blocks` on the batch. With the sequence prior (``track``,
+    :mod:`wirenet.track`) the workers find the votes' line and, where there is none, make the
+    second look ahead, and the call, in file order, first looks near the last frames' wire: a frame
+    without a wire, a few frames after one, is looked at again within a few pixels of it, and
+    only where that finds nothing is the second look's answer taken. The answers are bit-identical
+    to :func:`wirenet.plumb.detect_plumb` on the whole images, except where the prior found a wire
+    that the frame alone did not show clearly enough. ``observe`` feeds it the rows of a resumed run.
     """
 
     takes_paths = True
+    prepare_takes_camera = True
 
     def __init__(self, device: str = "cpu", *, track: bool = True, params=None) -> None:
         from wirenet.plumb import PlumbParams
@@ -136,31 +152,65 @@ class PlumbEngine:
         self.device, self.params = device, PlumbParams() if params is None else params
         self.tracks = WireTracks() if track else None
 
-    def prepare(self, image: torch.Tensor) -> tuple[torch.Tensor, int]:
+    def prepare(self, image: torch.Tensor, camera: CameraModel | None = None) -> tuple:
+        """``(row blocks, height, _FrameAlone or None)`` of one ``(H, W)`` uint8 image."""
         from wirenet.plumb import row_blocks
 
-        return row_blocks(image[None, None], params=self.params)[0], image.shape[0]
+        blocks = row_blocks(image[None, None], params=self.params)[0]
+        return blocks, image.shape[0], self._alone(blocks, image.shape[0], camera)
+
+    def _alone(self, blocks: torch.Tensor, height: int, camera: CameraModel | None) -> _FrameAlone | None:
+        # On CPU only: a worker would hold a CUDA context of its own for each frame's small work.
+        if camera is None or torch.device(self.device).type != "cpu":
+            return None
+        try:
+            matched = camera.for_image(blocks.shape[-1], height)
+            votes_only = self.tracks is not None
+            first = self._votes(blocks[None], height, matched, votes_only)[0]
+            look = None
+            if votes_only and not first.found and self.params.line_z_min is not None:
+                look = self._second_look(blocks[None], height, matched)
+        except Exception:  # e.g. a camera that does not fit: the call runs again and says what is wrong
+            return None
+        return _FrameAlone(matched, votes_only, first, look)
+
+    def _votes(self, means: torch.Tensor, height: int, camera: CameraModel, votes_only: bool) -> list[Detection]:
+        from wirenet.plumb import plumb_line_from_blocks
+
+        # With the prior, a frame the votes miss is looked at near the last wire first, and only
+        # then by the second look: a faint frame's wire is likelier where it just was.
+        params = replace(self.params, line_z_min=None) if votes_only else self.params
+        with torch.no_grad():
+            out = plumb_line_from_blocks(means, height=height, camera=camera, params=params)
+        return [Detection(bool(f), float(x) if f else None, float(z))
+                for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
+
+    def _second_look(self, means: torch.Tensor, height: int, camera: CameraModel) -> Detection:
+        from wirenet.plumb import line_sum_look
+
+        with torch.no_grad():
+            look = line_sum_look(means, height=height, camera=camera, params=self.params)
+        found = bool(look["found"][0])
+        return Detection(found, float(look["x"][0]) if found else None, float(look["z"][0]))
 
     def observe(self, path: str, found: bool, x: float | None, *, width: int) -> None:
         """A result from before (a resumed run's rows, in file order)."""
         if self.tracks is not None:
             self.tracks.update(path, found, x, width=width)
 
-    def __call__(self, prepared: list[tuple[torch.Tensor, int]], camera: CameraModel, view: str,
+    def __call__(self, prepared: list[tuple], camera: CameraModel, view: str,
                  paths: Sequence[str] | None = None) -> list[Detection]:
-        from wirenet.plumb import line_sum_look, plumb_line_from_blocks
+        from wirenet.plumb import plumb_line_from_blocks
 
-        means = torch.stack([m for m, _ in prepared]).to(self.device)
+        means = torch.stack([p[0] for p in prepared]).to(self.device)
         height, width = prepared[0][1], means.shape[-1]
         tracking = self.tracks is not None and paths is not None
-        # With the prior, a frame the votes miss is looked at near the last wire first, and only
-        # then by the second look: a faint frame's wire is likelier where it just was.
-        votes_only = replace(self.params, line_z_min=None)
-        with torch.no_grad():
-            out = plumb_line_from_blocks(means, height=height, camera=camera,
-                                         params=votes_only if tracking else self.params)
-        detections = [Detection(bool(f), float(x) if f else None, float(z))
-                      for f, x, z in zip(out["found"].tolist(), out["x"].tolist(), out["z"].tolist())]
+        alone = [p[2] if len(p) > 2 else None for p in prepared]
+        if all(a is not None and a.camera == camera and a.votes_only == tracking for a in alone):
+            detections = [a.first for a in alone]
+        else:
+            alone = [None] * len(prepared)
+            detections = self._votes(means, height, camera, tracking)
         if not tracking:
             return detections
         for i, path in enumerate(paths):  # in file order: each frame's window follows the frames before
@@ -172,10 +222,9 @@ class PlumbEngine:
                 if bool(again["found"][0]):
                     detections[i] = Detection(True, float(again["x"][0]), float(again["z"][0]))
             if not detections[i].found and self.params.line_z_min is not None:
-                with torch.no_grad():
-                    look = line_sum_look(means[i:i + 1], height=height, camera=camera, params=self.params)
-                if bool(look["found"][0]):
-                    detections[i] = Detection(True, float(look["x"][0]), float(look["z"][0]))
+                look = alone[i].look if alone[i] is not None else self._second_look(means[i:i + 1], height, camera)
+                if look.found:
+                    detections[i] = look
             self.tracks.update(path, detections[i].found, detections[i].x, width=width)
         return detections
 
@@ -185,9 +234,10 @@ def default_workers() -> int:
 
     On 2 cores, 64 full-size twin JPEGs took 9.1 s decoded in-process, 8.8 s with one worker and
     5.9 s with two when decoding (about 80 ms an image on that machine) was as slow as the
-    detector. On the present one (decoding 21 ms, the detector about 45 ms a frame) the 128 frames
-    of ``bench/full_run.py --full-count 128`` took 7.9-8.7 s in-process, 7.2-7.6 s with one worker
-    and 7.6-7.7 s with two: the detector sets the pace, and the second worker costs nothing.
+    detector. On the present one (decoding 21 ms, the detector about 45 ms a frame), where the
+    workers also detect each frame (:class:`PlumbEngine`), the 128 frames of
+    ``bench/full_run.py --full-count 128`` took 7.3-8.1 s in-process, 8.6-8.8 s with one worker
+    (decoding and detecting one file after another, plus handing each over) and 6.1 s with two.
     """
     return max(1, min(4, os.cpu_count() or 1))
 
@@ -203,10 +253,12 @@ class _Decoded:
 
 
 class _DecodeFiles(Dataset):
-    """Decodes ``files[i]`` (and runs ``prepare`` on it); never raises, so a bad file cannot stop the loader."""
+    """Decodes ``files[i]`` (and runs ``prepare`` on it, given ``cameras[i]`` where there are
+    cameras); never raises, so a bad file cannot stop the loader."""
 
-    def __init__(self, files: Sequence[str], prepare: Callable | None) -> None:
-        self.files, self.prepare = files, prepare
+    def __init__(self, files: Sequence[str], prepare: Callable | None,
+                 cameras: Sequence[CameraModel] | None = None) -> None:
+        self.files, self.prepare, self.cameras = files, prepare, cameras
 
     def __len__(self) -> int:
         return len(self.files)
@@ -223,7 +275,7 @@ class _DecodeFiles(Dataset):
         item = torch.from_numpy(image)
         if self.prepare is not None:
             try:
-                item = self.prepare(item)
+                item = self.prepare(item) if self.cameras is None else self.prepare(item, self.cameras[index])
             except Exception as exc:
                 return _Decoded(index, width=width, height=height,
                                 error=f"{path}: cannot prepare for detection ({type(exc).__name__}: {exc})")
@@ -240,6 +292,7 @@ def _worker_init(_: int) -> None:
     import cv2
 
     cv2.setNumThreads(1)  # each worker decodes one image at a time; threads would fight the engine's
+    torch.set_num_threads(1)  # and so would the torch threads of an engine's prepare
 
 
 def _worker_context():
@@ -444,16 +497,20 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             bar.update(len(batch_rows))
             bar.set_postfix(found=summary.found, errors=summary.errors, refresh=False)
 
-        dataset = _DecodeFiles(todo, getattr(detector, "prepare", None))
+        # each file's view and camera (before it is matched to the image's size), known from its path
+        presets: dict[str, CameraModel] = {}
+        file_views = [view or infer_view(path) or DEFAULT_VIEW for path in todo]
+        bases = [camera or presets.get(v) or presets.setdefault(v, CameraModel.preset(paper.VIEW_CAMERA[v]))
+                 for v in file_views]
+        dataset = _DecodeFiles(todo, getattr(detector, "prepare", None),
+                               bases if getattr(detector, "prepare_takes_camera", False) else None)
         with bar:
             # A whole batch ahead (and one file per worker): with less, the workers sit idle while a
             # batch is detected, and the next one waits for them (1.6 instead of 2.4 s of waiting on
             # 128 frames at 4000 x 3000, two workers).
             ahead = batch_size + (workers or 0)
             for decoded in _decode_in_order(dataset, workers, log, ahead=ahead):
-                path = todo[decoded.index]
-                file_view = view or infer_view(path) or DEFAULT_VIEW
-                base = camera or CameraModel.preset(paper.VIEW_CAMERA[file_view])
+                path, file_view, base = todo[decoded.index], file_views[decoded.index], bases[decoded.index]
                 extra = {"view": file_view, "camera": base.name, "preset": preset,
                          "width": decoded.width, "height": decoded.height}
                 order.append(path)
