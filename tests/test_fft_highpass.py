@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import importlib
 import math
-import warnings
 
 import numpy as np
 import pytest
@@ -228,39 +227,34 @@ def _paths_batch() -> torch.Tensor:
 
 @pytest.mark.parametrize("to_uint8", ["minmax", "clip"])
 @pytest.mark.parametrize("kwargs", [{}, {"exact": False}, {"soft": True}])
-def test_autograd_path_gives_the_same_values(to_uint8, kwargs):
-    """With autograd the op runs out of place, without it in place: the same values bit for bit."""
+@pytest.mark.parametrize("row_block", [128, 7, 1])
+def test_autograd_path_gives_the_same_values(to_uint8, kwargs, row_block, monkeypatch):
+    """Without autograd the op works through blocks of rows in place, with it on whole images out
+    of place: the same values bit for bit, whatever the blocks (45 rows: one block, seven, 45)."""
+    monkeypatch.setattr(fft_highpass_module, "_ROW_BLOCK", row_block)
     batch = _paths_batch()
     plain = fft_highpass(batch, 4.5, to_uint8=to_uint8, **kwargs)
     radius = torch.tensor(4.5, dtype=torch.float64, requires_grad=True)
     tracked = fft_highpass(batch, radius, to_uint8=to_uint8, **kwargs)
     assert torch.equal(tracked.detach(), plain)
+    if kwargs == {}:
+        assert _assert_matches_reference(batch[:, 0].numpy(), 4, to_uint8=to_uint8) == 0
 
 
-@pytest.mark.slow
-def test_compiled_path_gives_the_same_values():
-    """compiled=True (torch.compile'd tail) gives the eager values bit for bit; compiles once."""
+def test_uint8_output_on_request():
+    """``dtype=torch.uint8`` gives the exact values as 8 bits; refused where they are not exact."""
     batch = _paths_batch()
     for to_uint8 in ("minmax", "clip"):
-        for kwargs in ({}, {"exact": False}, {"soft": True}):
-            for images in (batch, batch.float()):
-                eager = fft_highpass(images, 4.5, to_uint8=to_uint8, **kwargs)
-                with warnings.catch_warnings():
-                    warnings.simplefilter("error", RuntimeWarning)  # a fallback to eager fails the test
-                    compiled = fft_highpass(images, 4.5, to_uint8=to_uint8, compiled=True, **kwargs)
-                assert torch.equal(eager, compiled), (to_uint8, kwargs, images.dtype)
-
-
-def test_compiled_path_falls_back_to_eager(monkeypatch):
-    def broken(*args, **kwargs):
-        raise RuntimeError("no compiler")
-
-    monkeypatch.setattr(fft_highpass_module, "_compiled_fused_tail", broken)
-    batch = _paths_batch()
-    with pytest.warns(RuntimeWarning, match="torch.compile failed"):
-        out = fft_highpass(batch, 3.0, to_uint8="minmax", compiled=True)
-    assert torch.equal(out, fft_highpass(batch, 3.0, to_uint8="minmax"))
-    assert fft_highpass_module._compiled_fused_tail is False
+        out = fft_highpass(batch, 4.5, to_uint8=to_uint8, dtype=torch.uint8)
+        assert out.dtype == torch.uint8
+        assert torch.equal(out, fft_highpass(batch, 4.5, to_uint8=to_uint8).to(torch.uint8))
+        with torch.no_grad():
+            assert torch.equal(FFTHighPass(4.5, to_uint8=to_uint8)(batch, dtype=torch.uint8), out)
+    for kwargs in ({"exact": False}, {"soft": True}):
+        with pytest.raises(ValueError, match="dtype must be"):
+            fft_highpass(batch, 4.5, dtype=torch.uint8, **kwargs)
+    with pytest.raises(ValueError, match="with gradients tracked"):
+        fft_highpass(batch, torch.tensor(4.5, requires_grad=True), dtype=torch.uint8)
 
 
 def test_uint8_and_float_input_agree_and_keep_the_float_dtype():

@@ -43,7 +43,7 @@ from wirenet.detection import Detection
 from wirenet.heads import Frame, SoftDetections, hough_average, peak_subpixel, soft_argmax
 from wirenet.ops.canny import Canny, mean_gradient
 from wirenet.ops.fft_highpass import fft_highpass
-from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen, use_compiled
+from wirenet.ops.filter2d import LAPLACIAN_4, Emboss, Filter2D, Sharpen
 from wirenet.ops.gaussian_blur import GaussianBlur
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.hough_probabilistic import hough_lines_probabilistic
@@ -87,7 +87,7 @@ def _roi(camera: CameraModel | None, crop: bool, width: int, height: int) -> tup
 class WidthScaledHighPass(nn.Module):
     """FCH's high-pass with a learnable radius given at the paper's width, scaled to each image.
 
-    ``forward(image, width)`` runs :func:`wirenet.ops.fft_highpass.fft_highpass` with the radius
+    ``forward(image, width, dtype=None)`` runs :func:`wirenet.ops.fft_highpass.fft_highpass` with the radius
     ``round(radius * width / 4000)`` (Python's rounding, as
     :meth:`wirenet.reference.ReferenceParams.for_width`), or ``radius`` itself when
     ``scale_with_width`` is off; the rounding is straight-through, so the radius gets gradients.
@@ -111,12 +111,11 @@ class WidthScaledHighPass(nn.Module):
         self.to_uint8 = to_uint8
         self.scale_with_width = bool(scale_with_width)
 
-    def forward(self, image: torch.Tensor, width: int) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, width: int, *, dtype: torch.dtype | None = None) -> torch.Tensor:
         radius = self.radius * (width / paper.PAPER_IMAGE_SIZE[0]) if self.scale_with_width else self.radius
         radius = radius.clamp(min=0)
         radius = radius + (torch.round(radius) - radius).detach()  # the reference's integer radius
-        # the compiled tail (same values) on large CPU images; it is not used where gradients are tracked
-        return fft_highpass(image, radius.to(image.device), to_uint8=self.to_uint8, compiled=use_compiled(image))
+        return fft_highpass(image, radius.to(image.device), to_uint8=self.to_uint8, dtype=dtype)
 
     def extra_repr(self) -> str:
         return (f"radius={float(self.radius.detach()):g}, to_uint8={self.to_uint8!r}, "
@@ -218,8 +217,7 @@ class PaperFrontEnd(nn.Module):
         if self.filter is not None:
             x = self.filter(x, dtype=u8)
         if self.highpass is not None:
-            x = self.highpass(x, width)
-            x = x.to(torch.uint8) if hard else x
+            x = self.highpass(x, width, dtype=u8)
         return x, (x0, y0, w, h), hard
 
     def extra_repr(self) -> str:

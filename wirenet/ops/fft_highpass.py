@@ -3,13 +3,12 @@
 from __future__ import annotations
 
 import math
-import warnings
 from numbers import Real
 
 import torch
 from torch import nn
 
-from wirenet.ops._checks import check_8bit_values, check_image_batch
+from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 
 __all__ = ["fft_highpass", "FFTHighPass"]
 
@@ -33,7 +32,7 @@ def fft_highpass(
     soft: bool = False,
     temperature: float = 1.0,
     exact: bool = True,
-    compiled: bool = False,
+    dtype: torch.dtype | None = None,
 ) -> torch.Tensor:
     r"""Remove the low frequencies of each image inside a disk of the centred spectrum.
 
@@ -64,14 +63,11 @@ def fft_highpass(
         exact: reproduce the NumPy recipe: hard mask, float64 transforms, rounded output. Needs
             8-bit values. ``exact=False`` keeps the hard mask but skips the rounding and computes in
             the input's floating dtype (float32 for integer input).
-        compiled: without autograd, run everything after the inverse FFT (magnitude, min/max,
-            stretch, rounding, cast) as ``torch.compile`` kernels, two passes over the image
-            instead of up to seven: same values, faster at full resolution. The first call
-            compiles (20-40 s on two cores, then cached on disk); falls back to eager, with a
-            warning, where compiling fails.
+        dtype: ``None`` for the float dtype below, or ``torch.uint8`` in exact mode without
+            gradients (a quarter of the memory to write).
 
     Returns:
-        ``(B, 1, H, W)`` on the 0-255 scale, float32 (or the input's floating dtype). In exact mode
+        ``(B, 1, H, W)`` on the 0-255 scale, float32 (or the input's floating dtype, or ``dtype``). In exact mode
         the values are integers and ``out.to(torch.uint8)`` is the NumPy recipe's output.
 
     Raises:
@@ -87,9 +83,15 @@ def fft_highpass(
         keeps the spectrum Hermitian and the inverse transform real.
 
         The 2-D transform is split into real FFTs along the rows and complex FFTs along the
-        columns: only the columns ``kx <= radius`` of the row spectrum meet the mask, so only they
-        go through the column transforms, and the paper's radii (40-500 at 4000 x 3000) cost little
-        beyond one forward and one inverse row FFT.
+        columns. Only the columns ``kx <= radius`` of the row spectrum meet the disk, so the op
+        computes the part the mask removes, ``low = irfft_rows(ifft_cols(fft_cols(S) * disk))``
+        from those columns ``S`` alone, and returns ``|image - low|``: the same result as the
+        recipe's, whose inverse transform of everything else only gives back the image. The
+        paper's radii (40-500 at 4000 x 3000) cost little beyond one forward and one inverse row
+        FFT. Without autograd on a CPU the rows go through both transforms and the conversion to
+        8 bits in blocks that stay in the cache: one read of the image in each direction and one
+        write of the result, where whole-image passes would move the float64 image, spectrum and
+        result through memory several times (2.8 times faster at 4000 x 3000 on two cores).
 
         Parity with NumPy is exact except where the recipe itself is decided by round-off:
 
@@ -126,36 +128,38 @@ def fft_highpass(
     if exact:
         check_8bit_values(image)
 
-    out_dtype = image.dtype if image.is_floating_point() else torch.float32
     work_dtype = torch.float64 if exact or image.dtype == torch.float64 else torch.float32
     batch, _, height, width = image.shape
     r = _radius_tensor(radius, batch, image.device)
     track_grad = torch.is_grad_enabled() and (image.requires_grad or r.requires_grad)
+    out_dtype = output_dtype(image, dtype, exact=exact, wants_grad=track_grad)
 
     # Columns of the row spectrum that the mask can touch (its pass weight is exactly 1 beyond).
     ncols = _columns_within(r, width // 2 + 1, _SOFT_REACH * temperature if soft else 0.0)
-    weight = _pass_weight(r, height, ncols, soft=soft, temperature=temperature).to(work_dtype)
+    stop = (1.0 - _pass_weight(r, height, ncols, soft=soft, temperature=temperature)).to(work_dtype)
     if to_uint8 == "minmax":  # the stretch calls a result flat below this range (see _FLAT_RTOL)
         flat_bound = _FLAT_RTOL[work_dtype] * image.reshape(batch, -1).abs().amax(dim=1).to(work_dtype)
         flat_bound = flat_bound.view(batch, 1, 1)
     else:
         flat_bound = None
-
-    spec = torch.fft.rfft(image[:, 0].to(work_dtype), dim=-1)
-    cols = torch.fft.ifft(torch.fft.fft(spec[..., :ncols], dim=-2) * weight, dim=-2)
-    if track_grad:
-        spec_in, spec = spec, torch.cat([cols, spec[..., ncols:]], dim=-1)
-        if r.requires_grad and not soft:
-            spec = spec + _radius_surrogate(spec_in, r, temperature)
-    else:
-        spec[..., :ncols] = cols
-    high = torch.fft.irfft(spec, n=width, dim=-1)
-    del spec, cols  # the inverse FFT keeps what its backward needs
     options = dict(to_uint8=to_uint8, exact=exact)
+
+    rows = image[:, 0]
+    if not track_grad and image.device.type == "cpu":
+        # Row blocks that stay in the cache: the same transforms of the same rows (MKL's and
+        # pocketfft's results do not depend on how many rows a call holds), without the full-size
+        # float64 image, spectrum and result travelling through memory five times.
+        low = _disk_part(_row_spectra_by_blocks(rows, ncols, work_dtype), stop)
+        return _subtract_by_blocks(rows, low, flat_bound, out_dtype=out_dtype, **options).unsqueeze(1)
+
+    x = rows.to(work_dtype)
+    spec = torch.fft.rfft(x, dim=-1)
+    low = _disk_part(spec[..., :ncols], stop)
+    if track_grad and r.requires_grad and not soft:
+        low = _radius_surrogate(low, spec, r, temperature)
+    high = x - torch.fft.irfft(low, n=width, dim=-1)
     if track_grad:
         out = _to_8bit(high.abs(), flat_bound, **options)
-    elif compiled:
-        out = _compiled_tail(high, flat_bound, out_dtype=out_dtype, **options)
     else:
         out = _to_8bit_inplace(high.abs_(), flat_bound, **options)
     return out.to(out_dtype).unsqueeze(1)
@@ -169,7 +173,7 @@ class FFTHighPass(nn.Module):
             Held in float64, so that the hard disk is the one the number names (``.float()``
             casts it, like any parameter).
         learnable: hold the radius as an ``nn.Parameter`` (else a buffer).
-        to_uint8, soft, temperature, exact, compiled: as in :func:`fft_highpass`.
+        to_uint8, soft, temperature, exact: as in :func:`fft_highpass`.
 
     Shape:
         - Input: ``(B, 1, H, W)``
@@ -192,7 +196,6 @@ class FFTHighPass(nn.Module):
         soft: bool = False,
         temperature: float = 1.0,
         exact: bool = True,
-        compiled: bool = False,
     ) -> None:
         super().__init__()
         radius_t = _radius_tensor(radius, 1, torch.device("cpu")).reshape(())
@@ -202,11 +205,10 @@ class FFTHighPass(nn.Module):
             self.register_buffer("radius", radius_t)
         _check_options(to_uint8, temperature)
         self.to_uint8, self.soft, self.temperature, self.exact = to_uint8, soft, temperature, exact
-        self.compiled = compiled
 
-    def forward(self, image: torch.Tensor) -> torch.Tensor:
+    def forward(self, image: torch.Tensor, *, dtype: torch.dtype | None = None) -> torch.Tensor:
         return fft_highpass(image, self.radius, to_uint8=self.to_uint8, soft=self.soft,
-                            temperature=self.temperature, exact=self.exact, compiled=self.compiled)
+                            temperature=self.temperature, exact=self.exact, dtype=dtype)
 
     def extra_repr(self) -> str:
         return (f"radius={float(self.radius):g}, to_uint8={self.to_uint8!r}, soft={self.soft}, "
@@ -274,9 +276,10 @@ def _pass_weight(r: torch.Tensor, height: int, ncols: int, *, soft: bool, temper
     return (dist2 > r.detach() ** 2).to(r.dtype)
 
 
-def _radius_surrogate(spec: torch.Tensor, r: torch.Tensor, temperature: float) -> torch.Tensor:
-    """A term that is exactly 0 in the forward pass and gives the hard mask's output the gradient
-    wrt ``r`` of the sigmoid mask (straight-through), shaped like the half spectrum ``spec``.
+def _radius_surrogate(low: torch.Tensor, spec: torch.Tensor, r: torch.Tensor, temperature: float) -> torch.Tensor:
+    """``low`` (the removed part of the row spectrum, its first columns) minus a term that is
+    exactly 0 in the forward pass and gives the hard mask's output the gradient wrt ``r`` of the
+    sigmoid mask of ``temperature`` (straight-through), as wide as the sigmoid reaches.
 
     Kept apart from the hard mask so that the forward values do not depend on it: extra columns
     sent through the column transforms would come back with round-off.
@@ -286,7 +289,49 @@ def _radius_surrogate(spec: torch.Tensor, r: torch.Tensor, temperature: float) -
     smooth = torch.sigmoid((_bin_distance2(height, ncols, r.device).sqrt() - r) / temperature)
     delta = (smooth - smooth.detach()).to(spec.real.dtype)  # forward: zeros
     term = torch.fft.ifft(torch.fft.fft(spec[..., :ncols], dim=-2) * delta, dim=-2)
-    return torch.cat([term, torch.zeros_like(spec[..., ncols:])], dim=-1)
+    if ncols > low.shape[-1]:
+        low = torch.cat([low, torch.zeros_like(term[..., low.shape[-1]:])], dim=-1)
+    return low - term  # the pass weight's change moves energy out of the removed part
+
+
+#: Rows per block of the CPU path: 128 rows of 4000 float64 are 4 MB, in the cache with their
+#: spectrum; fewer make more calls, more spill out of it (measured at 4000 x 3000: 16, 64, 128,
+#: 256 rows gave 84, 67, 65, 68 ms for two images).
+_ROW_BLOCK = 128
+
+
+def _disk_part(columns: torch.Tensor, stop: torch.Tensor) -> torch.Tensor:
+    """The removed part of the row spectrum's first columns ``(B, H, ncols)``: back along the
+    columns after weighting each bin by ``stop`` (1 inside the disk)."""
+    return torch.fft.ifft(torch.fft.fft(columns, dim=-2) * stop, dim=-2)
+
+
+def _row_spectra_by_blocks(rows: torch.Tensor, ncols: int, work_dtype: torch.dtype) -> torch.Tensor:
+    """The first ``ncols`` columns of each row's real FFT, ``(B, H, W) -> (B, H, ncols)`` complex,
+    a block of rows at a time."""
+    batch, height, _ = rows.shape
+    columns = torch.empty((batch, height, ncols), dtype=work_dtype.to_complex(), device=rows.device)
+    for r0 in range(0, height, _ROW_BLOCK):
+        block = rows[:, r0:r0 + _ROW_BLOCK].to(work_dtype)
+        columns[:, r0:r0 + _ROW_BLOCK] = torch.fft.rfft(block, dim=-1)[..., :ncols]
+    return columns
+
+
+def _subtract_by_blocks(rows: torch.Tensor, low: torch.Tensor, flat_bound: torch.Tensor | None, *,
+                        to_uint8: str, exact: bool, out_dtype: torch.dtype) -> torch.Tensor:
+    """``|rows - irfft(low)|`` brought to 8 bits (:func:`_to_8bit_inplace`), a block of rows at a
+    time; ``"minmax"`` needs the whole image's range first, so it keeps the magnitude in full."""
+    batch, height, width = rows.shape
+    work_dtype = low.real.dtype
+    keep = to_uint8 == "minmax"
+    out = torch.empty((batch, height, width), dtype=work_dtype if keep else out_dtype, device=rows.device)
+    for r0 in range(0, height, _ROW_BLOCK):
+        back = torch.fft.irfft(low[:, r0:r0 + _ROW_BLOCK], n=width, dim=-1)
+        back = torch.sub(rows[:, r0:r0 + _ROW_BLOCK], back, out=back).abs_()  # promotes 8-bit rows in the same pass
+        out[:, r0:r0 + _ROW_BLOCK] = back if keep else _to_8bit_inplace(back, None, to_uint8=to_uint8, exact=exact)
+    if keep:
+        out = _to_8bit_inplace(out, flat_bound, to_uint8=to_uint8, exact=exact).to(out_dtype)
+    return out
 
 
 def _to_8bit(back: torch.Tensor, flat_bound: torch.Tensor | None, *, to_uint8: str, exact: bool) -> torch.Tensor:
@@ -320,26 +365,3 @@ def _to_8bit_inplace(back: torch.Tensor, flat_bound: torch.Tensor | None, *, to_
     if exact:
         back.round_()
     return back.clamp_(0, 255) if to_uint8 == "clip" else back
-
-
-def _fused_tail(high: torch.Tensor, flat_bound: torch.Tensor | None, *, to_uint8: str, exact: bool,
-                out_dtype: torch.dtype) -> torch.Tensor:
-    """``|high|`` to 8 bits and ``out_dtype``: the ops of the eager paths, for torch.compile."""
-    return _to_8bit(high.abs(), flat_bound, to_uint8=to_uint8, exact=exact).to(out_dtype)
-
-
-_compiled_fused_tail = None  # torch.compile(_fused_tail) once asked for; False once compiling failed
-
-
-def _compiled_tail(high: torch.Tensor, flat_bound: torch.Tensor | None, **options) -> torch.Tensor:
-    global _compiled_fused_tail
-    if _compiled_fused_tail is None:
-        _compiled_fused_tail = torch.compile(_fused_tail, dynamic=True)
-    if _compiled_fused_tail is not False:
-        try:
-            return _compiled_fused_tail(high, flat_bound, **options)
-        except Exception as error:  # no C++ compiler, unsupported device, ...
-            warnings.warn(f"fft_highpass: torch.compile failed ({type(error).__name__}: {error}); "
-                          "using the eager path", RuntimeWarning, stacklevel=3)
-            _compiled_fused_tail = False
-    return _fused_tail(high, flat_bound, **options)
