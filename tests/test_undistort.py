@@ -351,6 +351,54 @@ def test_remap_bilinear_exact_matches_cv2_remap(src, out, seed, ties):
         assert int((got[:, 0].to(torch.uint8).numpy() != expected).sum()) == 0
 
 
+@settings(max_examples=examples(40), deadline=None)
+@given(src=st.tuples(st.integers(1, 40), st.integers(1, 40)), out=st.tuples(st.integers(1, 60), st.integers(1, 60)),
+       batch=st.integers(1, 3), seed=st.integers(0, 2**32 - 1),
+       kind=st.sampled_from(["inside", "border", "far", "nan"]))
+def test_remap_loop_equals_the_tensor_kernel(src, out, batch, seed, kind):
+    """The C++ loop (``compile=None`` on uint8) gives the eager tensor kernel's values to the bit, for
+    uint8 and float32 outputs: positions inside, on the border, far outside (int16 wrap and
+    saturation in the plan) and NaN."""
+    from wirenet.ops._native import native_available
+
+    assert native_available("remap")  # this machine builds it; CI too
+    rng = np.random.default_rng(seed)
+    (sh, sw), (oh, ow) = src, out
+    images = torch.from_numpy(rng.integers(0, 256, (batch, 1, sh, sw), dtype=np.uint8))
+    spread = {"inside": 0.0, "border": 2.0, "far": 1e5, "nan": 2.0}[kind]
+    map_x = torch.from_numpy(rng.uniform(-spread, sw - 1 + spread, (oh, ow)))
+    map_y = torch.from_numpy(rng.uniform(-spread, sh - 1 + spread, (oh, ow)))
+    if kind == "nan":
+        map_x[torch.from_numpy(rng.random((oh, ow)) < 0.2)] = float("nan")
+    for dtype in (torch.uint8, torch.float32):
+        loop = remap_bilinear_exact(images, map_x, map_y, dtype=dtype)
+        tensor = remap_bilinear_exact(images, map_x, map_y, dtype=dtype, compile=False)
+        assert loop.dtype == dtype and torch.equal(loop, tensor), (kind, dtype)
+
+
+def test_remap_loop_is_used_and_can_be_turned_off(monkeypatch):
+    """``compile=None`` on uint8 runs the loop; ``WIRENET_NATIVE=0`` the tensor kernel, same values."""
+    from wirenet.ops import _native
+
+    calls = []
+    real = _native.native_module
+
+    def counting(name):
+        calls.append(name)
+        return real(name)
+
+    images = torch.from_numpy(_crop("camera", 200, 150))[None, None]
+    cam = CameraModel.preset("C2")
+    monkeypatch.setattr(undistort_module, "native_module", counting)
+    with_loop = undistort(images, cam, dtype=torch.uint8)
+    assert calls == ["remap"]
+    monkeypatch.setenv("WIRENET_NATIVE", "0")
+    monkeypatch.setattr(_native, "_BUILT", {})
+    assert torch.equal(undistort(images, cam, dtype=torch.uint8), with_loop)
+    assert calls == ["remap"]
+    assert np.array_equal(with_loop[0, 0].numpy(), _reference_opencv_undistort(images[:, 0].numpy(), cam, None)[0])
+
+
 def test_remap_bilinear_exact_border_taps_count_as_zero():
     img = np.full((4, 5), 200, np.uint8)
     map_x = np.array([[-1.5, -1.0, -0.5, 4.0, 4.5, 2.0, -1.0, 5.0]], np.float32)

@@ -38,6 +38,7 @@ from torch import nn
 
 from wirenet.camera import CameraError, CameraModel
 from wirenet.ops._checks import check_8bit_values, check_image_batch
+from wirenet.ops._native import native_available, native_module
 
 __all__ = [
     "undistort_maps",
@@ -385,8 +386,18 @@ _compile_lock = threading.Lock()
 
 def _run_fixed_point(source: torch.Tensor, plan: _FixedPointPlan, out_dtype: torch.dtype,
                      compile: bool | None) -> torch.Tensor:
-    """The gather-and-blend kernel, compiled by ``torch.compile`` when asked (``None``: for large images)."""
+    """The gather-and-blend kernel: ``compile=None`` takes the C++ loop (``csrc/remap.cpp``) for uint8
+    sources on a CPU where it builds, else ``torch.compile``'s kernel for large images; ``True``
+    and ``False`` ask for the compiled and the eager tensor kernel."""
     global _compiled_kernel, _compile_failed
+    if (compile is None and source.device.type == "cpu" and source.dtype == torch.uint8
+            and out_dtype in (torch.uint8, torch.float32) and native_available("remap")):
+        # one pass that reads the plan once for the whole batch, where the tensor kernel
+        # gathers each tap of each image as a full-size temporary
+        out = torch.empty((source.shape[0], plan.index.numel()), dtype=out_dtype)
+        native_module("remap").remap_fixed_point(source.contiguous().numpy(), plan.index.numpy(), plan.code.numpy(),
+                                                 plan.src_width, out.numpy(), torch.get_num_threads())
+        return out
     args = (source, plan.index, plan.code, plan.src_width, out_dtype)
     use_compiled = compile if compile is not None else plan.index.numel() >= 1 << 20
     if use_compiled and not _compile_failed:
@@ -538,8 +549,10 @@ def remap_bilinear_exact(image: torch.Tensor, map_x: torch.Tensor, map_y: torch.
             outside.
         dtype: output dtype; default float32, or the input's float dtype. ``torch.uint8`` skips the float
             output (4x less memory to write at 4000 x 3000).
-        compile: use the ``torch.compile``d kernel (``None``: for outputs of a megapixel or more, falling
-            back to eager when no compiler works).
+        compile: ``None``: on a CPU, wirenet's C++ loop for uint8 images and a uint8 or float32 output
+            (``csrc/remap.cpp``; ``WIRENET_NATIVE=0`` turns it off), else the ``torch.compile``d kernel for
+            outputs of a megapixel or more, falling back to eager when no compiler works. ``True``: the
+            compiled kernel; ``False``: the eager tensor kernel. All give the same values.
 
     Returns:
         ``(B, 1, H_out, W_out)`` tensor of exact 8-bit results in ``dtype``.

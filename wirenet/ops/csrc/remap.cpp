@@ -1,0 +1,108 @@
+// OpenCV's fixed-point bilinear remap of 8-bit images (cv2.undistort's), as one loop, for CPU tensors.
+//
+// wirenet.ops.undistort turns cv2's CV_16SC2 + CV_16UC1 maps into a plan: per output pixel the
+// flat index of its top-left tap, its fractions a (rows) and b (columns) in 1/32 pixel and which
+// of its four taps lie inside the source. The tensor kernel (_bilinear_fixed_point) gathers the
+// four taps of every pixel as whole-image tensors; this loop reads them where they are, the
+// plan once for all images of the batch, in the same integer arithmetic, so the results are
+// equal to the bit: ((t00 (32 - b) + t01 b) (32 - a) + (t10 (32 - b) + t11 b) a + 2^9) >> 10,
+// taps outside the source counting 0. Only pybind11 is included, as in the other loops.
+
+#include <pybind11/pybind11.h>
+
+#include <algorithm>
+#include <cstdint>
+#include <stdexcept>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "buffers.h"
+
+namespace py = pybind11;
+using wirenet::checked;
+
+namespace {
+
+constexpr int kInterBits = 5;
+constexpr int kInterTab = 1 << kInterBits;
+constexpr int kTapBits = 10;  // bits 10..13 of a code: taps (0,0), (0,1), (1,0), (1,1) inside
+constexpr int kAllTaps = 0xF;
+
+template <typename Out>
+void remap_range(const uint8_t* source, int64_t batch, int64_t src_size, int64_t width, const int32_t* index,
+                 const int16_t* code, int64_t begin, int64_t end, Out* out, int64_t out_size) {
+  for (int64_t i = begin; i < end; ++i) {
+    const int c = static_cast<uint16_t>(code[i]);
+    const int a = (c >> kInterBits) & (kInterTab - 1), b = c & (kInterTab - 1);
+    const int taps = (c >> kTapBits) & kAllTaps;
+    const int64_t base = index[i];
+    // all four inside: no clamping, no flags (most pixels); a plan whose index would read outside
+    // the source takes the clamped reading below, so no entry can read out of bounds
+    if (taps == kAllTaps && base >= 0 && base + width + 1 < src_size) {
+      for (int64_t k = 0; k < batch; ++k) {
+        const uint8_t* s = source + k * src_size + base;
+        const int top = s[0] * (kInterTab - b) + s[1] * b;
+        const int bottom = s[width] * (kInterTab - b) + s[width + 1] * b;
+        out[k * out_size + i] = static_cast<Out>((top * (kInterTab - a) + bottom * a + (1 << 9)) >> 10);
+      }
+      continue;
+    }
+    // the tensor kernel's reading: index + offset clamped into the source, times the tap's flag
+    const int64_t last = src_size - 1;
+    const int64_t at[4] = {std::clamp<int64_t>(base, 0, last), std::clamp<int64_t>(base + 1, 0, last),
+                           std::clamp<int64_t>(base + width, 0, last), std::clamp<int64_t>(base + width + 1, 0, last)};
+    for (int64_t k = 0; k < batch; ++k) {
+      const uint8_t* s = source + k * src_size;
+      int t[4];
+      for (int j = 0; j < 4; ++j) t[j] = ((taps >> j) & 1) ? s[at[j]] : 0;
+      const int top = t[0] * (kInterTab - b) + t[1] * b;
+      const int bottom = t[2] * (kInterTab - b) + t[3] * b;
+      out[k * out_size + i] = static_cast<Out>((top * (kInterTab - a) + bottom * a + (1 << 9)) >> 10);
+    }
+  }
+}
+
+// source (B, S) uint8; index (N,) int32; code (N,) int16; out (B, N) uint8 or float32; width the
+// source's row length; threads: how many threads share the pixels
+void remap_fixed_point(const py::buffer& source, const py::buffer& index, const py::buffer& code, int64_t width,
+                       const py::buffer& out, int threads) {
+  const py::buffer_info src = checked(source, "source", "B", 2);
+  const py::buffer_info index_info = checked(index, "index", "i", 1);
+  const py::buffer_info code_info = checked(code, "code", "h", 1);
+  py::buffer_info dst = out.request();
+  const bool to_float = dst.format == py::format_descriptor<float>::format();
+  dst = checked(out, "out", to_float ? py::format_descriptor<float>::format() : "B", 2);
+  if (dst.readonly) throw std::invalid_argument("out must be writable");
+  const int64_t batch = src.shape[0], src_size = src.shape[1], n = index_info.shape[0];
+  if (code_info.shape[0] != n || dst.shape[0] != batch || dst.shape[1] != n) {
+    throw std::invalid_argument("source, index, code and out do not agree in shape");
+  }
+  if (width <= 0 || src_size % width != 0) throw std::invalid_argument("width does not divide the source");
+  const auto* idx = static_cast<const int32_t*>(index_info.ptr);
+  const auto* codes = static_cast<const int16_t*>(code_info.ptr);
+  const auto* in = static_cast<const uint8_t*>(src.ptr);
+  void* target = dst.ptr;
+  const int workers = static_cast<int>(std::clamp<int64_t>(threads, 1, std::max<int64_t>(1, n / 65536)));
+  py::gil_scoped_release release;
+  auto run = [&](int64_t begin, int64_t end) {
+    if (to_float) {
+      remap_range(in, batch, src_size, width, idx, codes, begin, end, static_cast<float*>(target), n);
+    } else {
+      remap_range(in, batch, src_size, width, idx, codes, begin, end, static_cast<uint8_t*>(target), n);
+    }
+  };
+  std::vector<std::thread> pool;
+  const int64_t step = (n + workers - 1) / workers;
+  for (int w = 1; w < workers; ++w) pool.emplace_back(run, std::min(n, w * step), std::min(n, (w + 1) * step));
+  run(0, std::min(n, step));
+  for (auto& thread : pool) thread.join();
+}
+
+}  // namespace
+
+PYBIND11_MODULE(TORCH_EXTENSION_NAME, m) {
+  m.doc() = "wirenet.ops.undistort's fixed-point bilinear remap for CPU tensors (see _bilinear_fixed_point)";
+  m.def("remap_fixed_point", &remap_fixed_point, py::arg("source"), py::arg("index"), py::arg("code"),
+        py::arg("width"), py::arg("out"), py::arg("threads"));
+}
