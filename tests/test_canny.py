@@ -13,6 +13,7 @@ from scipy import ndimage
 
 import wirenet.ops.canny as canny_module
 import wirenet.ops.filter2d as filter2d_module
+from wirenet.ops._native import native_available
 from wirenet.ops.canny import (Canny, canny, gradient_magnitude, hysteresis, mean_gradient, non_max_suppression,
                                sobel)
 from budget import examples
@@ -113,6 +114,32 @@ def test_parity_random_images(img, t1, t2, aperture, scale, l2, edge_dtype):
     if aperture == 7:
         t1, t2 = t1 * scale, t2 * scale
     _check_against_opencv([img], t1, t2, aperture_size=aperture, l2_gradient=l2, edge_dtype=edge_dtype)
+
+
+@settings(max_examples=examples(30), deadline=None)
+@given(kinds=st.lists(st.sampled_from(KINDS), min_size=1, max_size=3), h=st.integers(1, 300), w=st.integers(1, 90),
+       seed=st.integers(0, 2**32 - 1), t1=_thresholds, t2=_thresholds, l2=st.booleans(),
+       threads=st.sampled_from([1, 2, 3]))
+def test_loop_equals_the_tensor_stages_and_cv2(kinds, h, w, seed, t1, t2, l2, threads):
+    """The C++ loop (aperture 3, ``use_compile=None`` on a CPU) gives the eager tensor stages'
+    edges and cv2's, per image thresholds included, on images tall enough for several stripes
+    of rows per thread."""
+    assert native_available("canny")  # this machine builds it; CI too
+    images = [_make_image(kind, h, w, seed + k) for k, kind in enumerate(kinds)]
+    batch = torch.from_numpy(np.stack(images))[:, None]
+    low = torch.tensor([t1 + 7 * k for k in range(len(images))])
+    high = torch.tensor([t2 + 3 * k for k in range(len(images))])
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(threads)  # the loop splits the rows among torch's thread count
+    try:
+        loop = canny(batch, low, high, l2_gradient=l2, dtype=torch.uint8)
+    finally:
+        torch.set_num_threads(threads_before)
+    tensor = canny(batch, low, high, l2_gradient=l2, dtype=torch.uint8, use_compile=False)
+    assert torch.equal(loop, tensor)
+    for k, img in enumerate(images):
+        expected = _reference_opencv_canny(img, float(low[k]), float(high[k]), 3, l2)
+        assert np.array_equal(loop[k, 0].numpy(), expected)
 
 
 @settings(max_examples=examples(15), deadline=None)

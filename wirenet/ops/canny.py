@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
+from wirenet.ops._native import native_available, native_module
 from wirenet.ops._sparse import flat_nonzero
 from wirenet.ops.filter2d import taps_operand
 
@@ -753,6 +754,16 @@ def _integer_thresholds(lo: torch.Tensor, hi: torch.Tensor, ksize: int, l2: bool
 
 def _canny_exact(image, lo, hi, ksize, l2, use_compile, dtype):
     """Exact OpenCV forward: the ``dtype`` edge map, 0 or 255."""
+    if use_compile is None and ksize == 3 and image.device.type == "cpu" and native_available("canny"):
+        # one pass over the rows (three rows of magnitude in the cache) and a flood, where the
+        # tensor stages write the magnitude, sector, marks and link code in full
+        low_i, high_i = (t.reshape(-1).contiguous() for t in _integer_thresholds(lo, hi, ksize, l2))
+        pixels = image[:, 0].to(torch.uint8).contiguous()
+        out = torch.empty(pixels.shape, dtype=torch.uint8)
+        native_module("canny").canny_edges(pixels.numpy(), low_i.numpy(), high_i.numpy(), bool(l2), out.numpy(),
+                                           torch.get_num_threads())
+        out = out.unsqueeze(1)
+        return out if dtype == torch.uint8 else out.to(dtype)
     index, _ = _edge_indices(_dense(image, lo, hi, ksize, l2, use_compile))
     out = torch.zeros(image.shape, dtype=dtype, device=image.device)
     out.view(-1)[index] = 255
@@ -907,8 +918,11 @@ def canny(
             ``temperature`` is ``None``; it keeps the gradient alive at any threshold scale.
         soft: fully smooth relaxation (forward no longer equals OpenCV; any float input).
         soft_iterations: propagation steps of the soft hysteresis.
-        use_compile: use the ``torch.compile`` dense kernel: ``None`` picks it for images of
-            1 Mpx and more when the compiler works (falling back to eager otherwise).
+        use_compile: ``None``: on a CPU with ``aperture_size=3``, wirenet's C++ loop
+            (``csrc/canny.cpp``; ``WIRENET_NATIVE=0`` turns it off), else the ``torch.compile``
+            dense kernel for images of 1 Mpx and more when the compiler works (falling back to
+            eager otherwise). ``True``/``False``: the compiled/eager tensor stages. All give the
+            same edges.
         dtype: the edge map's dtype: ``None`` for float32 (or the input's floating dtype), or
             ``torch.uint8`` in exact mode without gradients (a quarter of the memory, for a
             consumer that only reads which pixels are edges).
