@@ -10,6 +10,11 @@
 
 #include <pybind11/pybind11.h>
 
+#if defined(__x86_64__) && defined(__GNUC__)
+#include <immintrin.h>
+#define WIRENET_REMAP_AVX2 1
+#endif
+
 #include <algorithm>
 #include <cstdint>
 #include <stdexcept>
@@ -63,6 +68,59 @@ void remap_range(const uint8_t* source, int64_t batch, int64_t src_size, int64_t
   }
 }
 
+#ifdef WIRENET_REMAP_AVX2
+// Eight pixels at a time where all eight have their four taps inside and a 4-byte read at
+// base + width + 1 stays in the source: two 32-bit gathers per image bring each pixel's two
+// taps of the upper and of the lower row; the rest goes through remap_range. The arithmetic is
+// the scalar loop's, lane by lane.
+template <typename Out>
+__attribute__((target("avx2"))) void remap_range_avx2(const uint8_t* source, int64_t batch, int64_t src_size,
+                                                      int64_t width, const int32_t* index, const int16_t* code,
+                                                      int64_t begin, int64_t end, Out* out, int64_t out_size) {
+  const __m256i fraction_mask = _mm256_set1_epi32(kInterTab - 1), taps_mask = _mm256_set1_epi32(kAllTaps);
+  const __m256i thirty_two = _mm256_set1_epi32(kInterTab), half = _mm256_set1_epi32(1 << 9);
+  const __m256i byte = _mm256_set1_epi32(0xFF), row = _mm256_set1_epi32(static_cast<int32_t>(width));
+  // the last base for which base + width + 4 <= src_size (the gather reads four bytes)
+  const __m256i last_base = _mm256_set1_epi32(static_cast<int32_t>(std::min<int64_t>(src_size - width - 4, INT32_MAX)));
+  int64_t i = begin;
+  for (; i + 8 <= end; i += 8) {
+    const __m256i base = _mm256_loadu_si256(reinterpret_cast<const __m256i*>(index + i));
+    const __m256i c = _mm256_cvtepu16_epi32(_mm_loadu_si128(reinterpret_cast<const __m128i*>(code + i)));
+    const __m256i taps = _mm256_and_si256(_mm256_srli_epi32(c, kTapBits), taps_mask);
+    const __m256i inside = _mm256_and_si256(
+        _mm256_and_si256(_mm256_cmpeq_epi32(taps, taps_mask), _mm256_cmpgt_epi32(base, _mm256_set1_epi32(-1))),
+        _mm256_cmpgt_epi32(_mm256_add_epi32(last_base, _mm256_set1_epi32(1)), base));
+    if (_mm256_movemask_epi8(inside) != -1) {
+      remap_range(source, batch, src_size, width, index, code, i, i + 8, out, out_size);
+      continue;
+    }
+    const __m256i a = _mm256_and_si256(_mm256_srli_epi32(c, kInterBits), fraction_mask);
+    const __m256i b = _mm256_and_si256(c, fraction_mask);
+    const __m256i not_a = _mm256_sub_epi32(thirty_two, a), not_b = _mm256_sub_epi32(thirty_two, b);
+    const __m256i below = _mm256_add_epi32(base, row);
+    for (int64_t k = 0; k < batch; ++k) {
+      const int* s = reinterpret_cast<const int*>(source + k * src_size);
+      const __m256i upper = _mm256_i32gather_epi32(s, base, 1);
+      const __m256i lower = _mm256_i32gather_epi32(s, below, 1);
+      const __m256i top = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_and_si256(upper, byte), not_b),
+                                           _mm256_mullo_epi32(_mm256_and_si256(_mm256_srli_epi32(upper, 8), byte), b));
+      const __m256i bottom = _mm256_add_epi32(_mm256_mullo_epi32(_mm256_and_si256(lower, byte), not_b),
+                                              _mm256_mullo_epi32(_mm256_and_si256(_mm256_srli_epi32(lower, 8), byte), b));
+      const __m256i value = _mm256_srli_epi32(
+          _mm256_add_epi32(_mm256_add_epi32(_mm256_mullo_epi32(top, not_a), _mm256_mullo_epi32(bottom, a)), half), 10);
+      Out* target = out + k * out_size + i;
+      if constexpr (sizeof(Out) == 1) {
+        const __m128i words = _mm_packus_epi32(_mm256_castsi256_si128(value), _mm256_extracti128_si256(value, 1));
+        _mm_storel_epi64(reinterpret_cast<__m128i*>(target), _mm_packus_epi16(words, words));
+      } else {
+        _mm256_storeu_ps(reinterpret_cast<float*>(target), _mm256_cvtepi32_ps(value));
+      }
+    }
+  }
+  remap_range(source, batch, src_size, width, index, code, i, end, out, out_size);
+}
+#endif
+
 // source (B, S) uint8; index (N,) int32; code (N,) int16; out (B, N) uint8 or float32; width the
 // source's row length; threads: how many threads share the pixels
 void remap_fixed_point(const py::buffer& source, const py::buffer& index, const py::buffer& code, int64_t width,
@@ -85,7 +143,22 @@ void remap_fixed_point(const py::buffer& source, const py::buffer& index, const 
   void* target = dst.ptr;
   const int workers = static_cast<int>(std::clamp<int64_t>(threads, 1, std::max<int64_t>(1, n / 65536)));
   py::gil_scoped_release release;
+#ifdef WIRENET_REMAP_AVX2
+  const bool avx2 = __builtin_cpu_supports("avx2") && src_size >= width + 4 && src_size <= INT32_MAX;
+#else
+  const bool avx2 = false;
+#endif
   auto run = [&](int64_t begin, int64_t end) {
+#ifdef WIRENET_REMAP_AVX2
+    if (avx2) {
+      if (to_float) {
+        remap_range_avx2(in, batch, src_size, width, idx, codes, begin, end, static_cast<float*>(target), n);
+      } else {
+        remap_range_avx2(in, batch, src_size, width, idx, codes, begin, end, static_cast<uint8_t*>(target), n);
+      }
+      return;
+    }
+#endif
     if (to_float) {
       remap_range(in, batch, src_size, width, idx, codes, begin, end, static_cast<float*>(target), n);
     } else {
