@@ -231,8 +231,8 @@ def _paths_batch() -> torch.Tensor:
 def test_autograd_path_gives_the_same_values(to_uint8, kwargs, row_block, monkeypatch):
     """Without autograd the op works through blocks of rows in place, with it on whole images out
     of place: the same values bit for bit, whatever the blocks (45 rows: one block, seven, 45)."""
-    monkeypatch.setattr(fft_highpass_module, "_ROW_BLOCK", row_block)
     batch = _paths_batch()
+    monkeypatch.setattr(fft_highpass_module, "_BLOCK_VALUES", row_block * batch.shape[0] * batch.shape[-1])
     plain = fft_highpass(batch, 4.5, to_uint8=to_uint8, **kwargs)
     radius = torch.tensor(4.5, dtype=torch.float64, requires_grad=True)
     tracked = fft_highpass(batch, radius, to_uint8=to_uint8, **kwargs)

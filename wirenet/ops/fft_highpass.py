@@ -91,7 +91,7 @@ def fft_highpass(
         FFT. Without autograd on a CPU the rows go through both transforms and the conversion to
         8 bits in blocks that stay in the cache: one read of the image in each direction and one
         write of the result, where whole-image passes would move the float64 image, spectrum and
-        result through memory several times (2.8 times faster at 4000 x 3000 on two cores).
+        result through memory several times (1.3 times faster at 4000 x 3000 on two cores).
 
         Parity with NumPy is exact except where the recipe itself is decided by round-off:
 
@@ -294,10 +294,14 @@ def _radius_surrogate(low: torch.Tensor, spec: torch.Tensor, r: torch.Tensor, te
     return low - term  # the pass weight's change moves energy out of the removed part
 
 
-#: Rows per block of the CPU path: 128 rows of 4000 float64 are 4 MB, in the cache with their
-#: spectrum; fewer make more calls, more spill out of it (measured at 4000 x 3000: 16, 64, 128,
-#: 256 rows gave 84, 67, 65, 68 ms for two images).
-_ROW_BLOCK = 128
+#: Values (rows x width, over the batch) per block of the CPU path: about 2**20 float64, 8 MB, held
+#: in the cache with their spectrum; smaller blocks make more calls, larger ones spill out of it
+#: (two images of 4000 x 3000 in blocks of 16, 64, 128 and 256 rows: 84, 67, 65 and 68 ms).
+_BLOCK_VALUES = 1 << 20
+
+
+def _block_rows(batch: int, width: int) -> int:
+    return max(1, _BLOCK_VALUES // (batch * width))
 
 
 def _disk_part(columns: torch.Tensor, stop: torch.Tensor) -> torch.Tensor:
@@ -309,11 +313,12 @@ def _disk_part(columns: torch.Tensor, stop: torch.Tensor) -> torch.Tensor:
 def _row_spectra_by_blocks(rows: torch.Tensor, ncols: int, work_dtype: torch.dtype) -> torch.Tensor:
     """The first ``ncols`` columns of each row's real FFT, ``(B, H, W) -> (B, H, ncols)`` complex,
     a block of rows at a time."""
-    batch, height, _ = rows.shape
+    batch, height, width = rows.shape
+    step = _block_rows(batch, width)
     columns = torch.empty((batch, height, ncols), dtype=work_dtype.to_complex(), device=rows.device)
-    for r0 in range(0, height, _ROW_BLOCK):
-        block = rows[:, r0:r0 + _ROW_BLOCK].to(work_dtype)
-        columns[:, r0:r0 + _ROW_BLOCK] = torch.fft.rfft(block, dim=-1)[..., :ncols]
+    for r0 in range(0, height, step):
+        block = rows[:, r0:r0 + step].to(work_dtype)
+        columns[:, r0:r0 + step] = torch.fft.rfft(block, dim=-1)[..., :ncols]
     return columns
 
 
@@ -325,10 +330,11 @@ def _subtract_by_blocks(rows: torch.Tensor, low: torch.Tensor, flat_bound: torch
     work_dtype = low.real.dtype
     keep = to_uint8 == "minmax"
     out = torch.empty((batch, height, width), dtype=work_dtype if keep else out_dtype, device=rows.device)
-    for r0 in range(0, height, _ROW_BLOCK):
-        back = torch.fft.irfft(low[:, r0:r0 + _ROW_BLOCK], n=width, dim=-1)
-        back = torch.sub(rows[:, r0:r0 + _ROW_BLOCK], back, out=back).abs_()  # promotes 8-bit rows in the same pass
-        out[:, r0:r0 + _ROW_BLOCK] = back if keep else _to_8bit_inplace(back, None, to_uint8=to_uint8, exact=exact)
+    step = _block_rows(batch, width)
+    for r0 in range(0, height, step):
+        back = torch.fft.irfft(low[:, r0:r0 + step], n=width, dim=-1)
+        back = torch.sub(rows[:, r0:r0 + step], back, out=back).abs_()  # promotes 8-bit rows in the same pass
+        out[:, r0:r0 + step] = back if keep else _to_8bit_inplace(back, None, to_uint8=to_uint8, exact=exact)
     if keep:
         out = _to_8bit_inplace(out, flat_bound, to_uint8=to_uint8, exact=exact).to(out_dtype)
     return out
