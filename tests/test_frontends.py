@@ -237,3 +237,27 @@ def test_noise_normalise_gives_the_same_input_in_any_light():
     assert height == pytest.approx(6 / (4 * np.sqrt(6) * 2), rel=0.15)
     flat = noise_normalise(torch.full((1, 1, H, W), 80, dtype=torch.uint8))
     assert bool(torch.isfinite(flat).all()) and float(flat.abs().max()) == 0.0
+
+
+@pytest.mark.parametrize("stripe", [5, 16, 40])
+def test_the_net_in_stripes_gives_the_whole_images_values(stripe, monkeypatch):
+    """Without autograd the net runs an image and a stripe of rows at a time (with the 16 rows each
+    output depends on above and below): the whole batch's logits, to the round-off by which the
+    convolution library's shape-dependent kernels already split batch 1 from batch 2 of one image.
+    A halo one row short gives errors ten thousand times larger."""
+    import wirenet.frontends as frontends
+
+    net = RidgeNet(channels=4, seed=3)
+    assert net.halo_rows == 16  # 2 + 1 + 12 (7 taps, 4 rows apart) + 1
+    x = torch.randn(2, 1, 97, 23, generator=torch.Generator().manual_seed(stripe))
+    with torch.no_grad():
+        whole = net._layers(x)
+        kernels = float((net._layers(x[:1]) - whole[:1]).abs().max())  # the library's own spread
+        monkeypatch.setattr(frontends, "_STRIPE_ROWS", stripe)
+        striped = net(x)
+        monkeypatch.setattr(RidgeNet, "halo_rows", 15)
+        short = net(x)
+    assert float((striped - whole).abs().max()) <= max(4 * kernels, 1e-5)
+    assert float((short - whole).abs().max()) > 1e-2
+    y = net(x.requires_grad_())  # with autograd: one pass over whole images
+    assert y.requires_grad and torch.equal(y.detach(), whole)

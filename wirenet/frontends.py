@@ -234,13 +234,46 @@ class RidgeNet(nn.Module):
             self.conv3.weight.mul_(0.1)
             self.conv3.bias.fill_(float(bias))
 
+    @property
+    def halo_rows(self) -> int:
+        """Rows above and below an output row that its value depends on (16 for this layout)."""
+        return sum(conv.dilation[0] * (conv.kernel_size[0] - 1) // 2
+                   for conv in (self.conv1, self.conv2, self.column, self.conv3))
+
     def forward(self, x: torch.Tensor) -> torch.Tensor:
+        if torch.is_grad_enabled() or x.shape[-2] <= 2 * _STRIPE_ROWS:
+            return self._layers(x)
+        # Without autograd, one image and a stripe of rows at a time, each with the rows its
+        # outputs depend on: the same sums (each output reads only real rows of its image, and the
+        # replicated borders are the image's own), up to the convolution library's choice of
+        # kernel by shape (a few 1e-6 on small images, where batch 1 and batch 2 of one image differ
+        # as much; bit for bit on 4000 x 3000 frames), in a seventh of the memory. Whole 4000 x
+        # 3000 frames held 16 channels of 768 MB per image in each layer: a batch of two peaked at
+        # 7.7 GB and took 9.3 s on its first call (fresh pages); stripes of 512 rows: 1.2 GB,
+        # 2.3 s from the first call on, 1.9-2.4 s for the whole frames after their first call.
+        height, halo = x.shape[-2], self.halo_rows
+        out = None
+        for b in range(x.shape[0]):
+            for r0 in range(0, height, _STRIPE_ROWS):
+                r1 = min(height, r0 + _STRIPE_ROWS)
+                a, e = max(0, r0 - halo), min(height, r1 + halo)
+                y = self._layers(x[b:b + 1, :, a:e])
+                if out is None:
+                    out = y.new_empty((x.shape[0], y.shape[1], height, y.shape[-1]))
+                out[b:b + 1, :, r0:r1] = y[..., r0 - a:r1 - a, :]
+        return out
+
+    def _layers(self, x: torch.Tensor) -> torch.Tensor:
         x = F.relu(self.conv1(x))
         x = F.relu(self.conv2(x))
         return self.conv3(self.column(x))
 
     def extra_repr(self) -> str:
         return f"channels={self.channels}"
+
+
+#: Rows per stripe of :class:`RidgeNet`'s forward pass without autograd (see there).
+_STRIPE_ROWS = 512
 
 
 class CNNFrontEnd(nn.Module):
