@@ -54,6 +54,38 @@ def _assert_matches_opencv(images: np.ndarray, ksize, sigma: float = 0.0, sigma_
 # ------------------------------------------------------------------ kernels
 
 
+@settings(max_examples=examples(40), deadline=None)
+@given(batch=st.integers(1, 3), h=st.integers(1, 150), w=st.integers(1, 70), seed=st.integers(0, 2**32 - 1),
+       kx=st.sampled_from([1, 3, 5, 7, 9, 15]), ky=st.sampled_from([1, 3, 5, 7, 9, 15]),
+       sigma=st.sampled_from([0.0, 0.6, 1.3, 4.0]), threads=st.sampled_from([1, 2, 3]))
+def test_loop_equals_the_tensor_path_and_cv2(batch, h, w, seed, kx, ky, sigma, threads):
+    """The C++ loop (CPU) gives the tensor path's values and cv2's, uint8 and float32 out: kernels
+    larger than the image (reflected several times), stripes of rows split among 1-3 threads."""
+    from wirenet.ops import gaussian_blur as blur_module
+    from wirenet.ops._native import native_available
+
+    assert native_available("gaussian_blur")  # this machine builds it; CI too
+    rng = np.random.default_rng(seed)
+    images = rng.integers(0, 256, (batch, h, w), dtype=np.uint8)
+    x = torch.from_numpy(images)[:, None]
+    threads_before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        loops = [gaussian_blur(x, (kx, ky), sigma, dtype=dtype) for dtype in (torch.uint8, None)]
+    finally:
+        torch.set_num_threads(threads_before)
+    real = blur_module.native_available
+    blur_module.native_available = lambda name: False
+    try:
+        tensors = [gaussian_blur(x, (kx, ky), sigma, dtype=dtype) for dtype in (torch.uint8, None)]
+    finally:
+        blur_module.native_available = real
+    for loop, tensor in zip(loops, tensors):
+        assert loop.dtype == tensor.dtype and torch.equal(loop, tensor)
+    expected = _reference_opencv_gaussian_blur(images, (kx, ky), sigma)
+    assert np.array_equal(loops[0][:, 0].numpy(), expected)
+
+
 @pytest.mark.parametrize("ksize", [1, 3, 5, 7, 9, 11, 13, 15, 21, 31, 51, 101])
 @pytest.mark.parametrize("sigma", [0.0, -1.0, 0.01, 0.3, 0.8, 1.0, 1.1, 1.5, 2.0, 3.7, 10.0, 1000.0])
 def test_kernel_is_opencvs_bit_for_bit(ksize, sigma):

@@ -12,8 +12,9 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
-from wirenet.ops.filter2d import (CompiledKernel, correlate_valid, pad_reflect101, shifted_sum, taps_operand,
-                                  use_compiled)
+from wirenet.ops._native import native_available, native_module
+from wirenet.ops.filter2d import (CompiledKernel, correlate_valid, pad_reflect101, reflect101_index, shifted_sum,
+                                  taps_operand, use_compiled)
 
 __all__ = [
     "gaussian_blur",
@@ -327,6 +328,16 @@ def _blur_fixed_point(image: torch.Tensor, kx: tuple[int, ...], ky: tuple[int, .
                       dtype: torch.dtype) -> torch.Tensor:
     height, width = image.shape[-2:]
     rx, ry = len(kx) // 2, len(ky) // 2
+    if image.device.type == "cpu" and native_available("gaussian_blur"):
+        # a stripe of rows at a time in int32 (csrc/gaussian_blur.cpp): the same integers, and the
+        # horizontal sums stay in the cache
+        pixels = image[:, 0].to(torch.uint8).contiguous()
+        out = torch.empty(pixels.shape, dtype=dtype if dtype in (torch.uint8, torch.float32) else torch.float32)
+        native_module("gaussian_blur").gaussian_blur_fixed_point(
+            pixels.numpy(), torch.tensor(kx, dtype=torch.int32).numpy(), torch.tensor(ky, dtype=torch.int32).numpy(),
+            reflect101_index(width, rx, rx).numpy(), reflect101_index(height, ry, ry).numpy(), out.numpy(),
+            torch.get_num_threads())
+        return out.unsqueeze(1).to(dtype)
     if max(len(kx), len(ky)) <= _COMPILE_MAX_KSIZE and use_compiled(image):
         xpad = taps_operand(pad_reflect101(image.to(torch.uint8), ry, ry, rx, rx))
         weights = [torch.tensor(k, dtype=torch.float32) for k in (kx, ky)]
