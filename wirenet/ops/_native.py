@@ -3,8 +3,10 @@
 An algorithm that is sequential by nature (``cv2.HoughLinesP``: each walk changes what every later
 point sees) costs a tensor implementation many small operations per step, and so does one made of
 thousands of small slices (the plumb-line detector's sums along lines, ``line_sums``); one that
-touches a few cells of a large grid (the detector's votes, ``votes``) costs it the whole grid. A
-plain loop does the same work without those costs. Such a loop is built once per machine
+touches a few cells of a large grid (the detector's votes, ``votes``) costs it the whole grid; and
+a stage of a few integer operations per pixel (the exact remap, Canny, the Gaussian blur:
+``remap``, ``canny``, ``gaussian_blur``) costs it full-size temporaries that travel through memory
+between the operations. A plain loop does the same work without those costs. Such a loop is built once per machine
 and torch version by :func:`torch.utils.cpp_extension.load` (cached under
 ``TORCH_EXTENSIONS_DIR``, by default ``~/.cache/torch_extensions``), with the C++ compiler that
 ``torch.compile``'s CPU code uses too. It includes pybind11 alone (and ``csrc/buffers.h``), so a
