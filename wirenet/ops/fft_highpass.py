@@ -146,9 +146,10 @@ def fft_highpass(
 
     rows = image[:, 0]
     if not track_grad and image.device.type == "cpu":
-        # Row blocks that stay in the cache: the same transforms of the same rows (MKL's and
-        # pocketfft's results do not depend on how many rows a call holds), without the full-size
-        # float64 image, spectrum and result travelling through memory five times.
+        # Row blocks that stay in the cache: the same transforms of the same rows (a row's
+        # transform does not depend on how many rows the call holds: the tests compare this path
+        # with the whole-image one bit for bit), without the full-size float64 image, spectrum
+        # and result travelling through memory several times.
         low = _disk_part(_row_spectra_by_blocks(rows, ncols, work_dtype), stop)
         return _subtract_by_blocks(rows, low, flat_bound, out_dtype=out_dtype, **options).unsqueeze(1)
 
