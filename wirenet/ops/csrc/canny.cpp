@@ -41,7 +41,7 @@ constexpr uint8_t kVertical = 1, kDiagonal = 2;
 
 // The row loops in wider vectors where the CPU has them (the default build targets the x86-64
 // baseline, 16-byte vectors): GCC compiles each variant and picks one when the module loads.
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 #define WIRENET_VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define WIRENET_VECTOR_CLONES

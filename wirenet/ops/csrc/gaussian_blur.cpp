@@ -26,7 +26,7 @@ using wirenet::checked;
 
 namespace {
 
-#if defined(__GNUC__) && defined(__x86_64__) && defined(__linux__)
+#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
 #define WIRENET_VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
 #else
 #define WIRENET_VECTOR_CLONES
