@@ -22,7 +22,6 @@
 #include <cstring>
 #include <stdexcept>
 #include <string>
-#include <thread>
 #include <utility>
 #include <vector>
 
@@ -30,6 +29,7 @@
 
 namespace py = pybind11;
 using wirenet::checked;
+using wirenet::run_parallel;
 
 namespace {
 
@@ -38,14 +38,6 @@ constexpr int32_t kTg67 = kTg22 + (1 << 16);
 constexpr uint8_t kCandidate = 1, kStrong = 2, kEdge = 255;  // kStrong = kCandidate + 1: the marks add them
 // sector codes: horizontal 0, vertical 1, diagonal with dx, dy of one sign 2, of opposite signs 3
 constexpr uint8_t kVertical = 1, kDiagonal = 2;
-
-// The row loops in wider vectors where the CPU has them (the default build targets the x86-64
-// baseline, 16-byte vectors): GCC compiles each variant and picks one when the module loads.
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#define WIRENET_VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define WIRENET_VECTOR_CLONES
-#endif
 
 struct Image {
   const uint8_t* pixels;
@@ -174,19 +166,6 @@ void flood(uint8_t* marks, int64_t height, int64_t width) {
     ++at;
   }
   for (int64_t i = 0; i < n; ++i) marks[i] = marks[i] == kEdge ? kEdge : 0;
-}
-
-template <typename Task>
-void run_parallel(int64_t count, int threads, Task task) {
-  const int workers = static_cast<int>(std::clamp<int64_t>(threads, 1, std::max<int64_t>(count, 1)));
-  std::vector<std::thread> pool;
-  for (int w = 1; w < workers; ++w) {
-    pool.emplace_back([&, w] {
-      for (int64_t k = w; k < count; k += workers) task(k);
-    });
-  }
-  for (int64_t k = 0; k < count; k += workers) task(k);
-  for (auto& thread : pool) thread.join();
 }
 
 // image (B, H, W) uint8; low, high (B,) int32 (OpenCV's floored thresholds in the magnitude's

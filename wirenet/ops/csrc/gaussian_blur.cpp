@@ -16,21 +16,15 @@
 #include <cstdlib>
 #include <stdexcept>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include "buffers.h"
 
 namespace py = pybind11;
 using wirenet::checked;
+using wirenet::run_parallel;
 
 namespace {
-
-#if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && defined(__linux__)
-#define WIRENET_VECTOR_CLONES __attribute__((target_clones("avx2", "default")))
-#else
-#define WIRENET_VECTOR_CLONES
-#endif
 
 // h[x] = sum_j kx[j] * padded[x + j], x < width; in 16 bits, since the kernel's taps are
 // non-negative and sum to at most 256 (checked by the caller): h <= 255 * 256
@@ -146,21 +140,14 @@ void gaussian_blur_fixed_point(const py::buffer& image, const py::buffer& kx, co
   py::gil_scoped_release release;
   const int64_t stripe = 64;
   const int64_t stripes = (height + stripe - 1) / stripe, tasks = batch * stripes;
-  const int workers = static_cast<int>(std::clamp<int64_t>(threads, 1, std::max<int64_t>(tasks, 1)));
-  auto work = [&](int first) {
-    for (int64_t k = first; k < tasks; k += workers) {
-      const int64_t b = k / stripes, y0 = (k % stripes) * stripe, y1 = std::min(height, y0 + stripe);
-      if (to_float) {
-        blur_rows(plan, b, y0, y1, static_cast<float*>(target));
-      } else {
-        blur_rows(plan, b, y0, y1, static_cast<uint8_t*>(target));
-      }
+  run_parallel(tasks, threads, [&](int64_t k) {
+    const int64_t b = k / stripes, y0 = (k % stripes) * stripe, y1 = std::min(height, y0 + stripe);
+    if (to_float) {
+      blur_rows(plan, b, y0, y1, static_cast<float*>(target));
+    } else {
+      blur_rows(plan, b, y0, y1, static_cast<uint8_t*>(target));
     }
-  };
-  std::vector<std::thread> pool;
-  for (int w = 1; w < workers; ++w) pool.emplace_back(work, w);
-  work(0);
-  for (auto& thread : pool) thread.join();
+  });
 }
 
 }  // namespace

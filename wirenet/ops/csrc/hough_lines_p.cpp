@@ -22,16 +22,13 @@
 #include <pybind11/stl.h>
 
 #include <algorithm>
-#include <atomic>
 #include <climits>
 #include <cmath>
 #include <cstdint>
 #include <cstdlib>
 #include <cstring>
-#include <exception>
 #include <stdexcept>
 #include <string>
-#include <thread>
 #include <vector>
 
 #if defined(__SSE2__)
@@ -42,6 +39,7 @@
 
 namespace py = pybind11;
 using wirenet::checked;
+using wirenet::run_parallel;
 
 namespace {
 
@@ -238,31 +236,11 @@ std::vector<std::vector<int32_t>> hough_lines_p(const py::buffer& edges, const p
   std::vector<std::vector<int32_t>> found(batch);
   {
     py::gil_scoped_release release;
-    const int workers = std::max(1, std::min(threads, batch));
-    // each worker takes the next image not taken yet (maps differ in work by 10x and more), with
-    // its own mask and accumulator: the images share nothing
-    std::atomic<int> next{0};
-    auto work = [&](int) {
-      for (int b = next++; b < batch; b = next++) {
-        replay_image(data + static_cast<size_t>(b) * height * width, height, width, grid, options, found[b]);
-      }
-    };
-    // an exception (out of memory) must not escape a thread: it is kept and raised after the join
-    std::vector<std::exception_ptr> failed(workers);
-    auto guarded = [&](int first) {
-      try {
-        work(first);
-      } catch (...) {
-        failed[first] = std::current_exception();
-      }
-    };
-    std::vector<std::thread> pool;
-    for (int w = 1; w < workers; ++w) pool.emplace_back(guarded, w);
-    guarded(0);
-    for (auto& t : pool) t.join();
-    for (auto& error : failed) {
-      if (error) std::rethrow_exception(error);
-    }
+    // each image to the next free thread (maps differ in work by 10x and more), with its own mask
+    // and accumulator: the images share nothing
+    run_parallel(batch, threads, [&](int64_t b) {
+      replay_image(data + static_cast<size_t>(b) * height * width, height, width, grid, options, found[b]);
+    });
   }
   return found;
 }

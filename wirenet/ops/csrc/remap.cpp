@@ -19,13 +19,13 @@
 #include <cstdint>
 #include <stdexcept>
 #include <string>
-#include <thread>
 #include <vector>
 
 #include "buffers.h"
 
 namespace py = pybind11;
 using wirenet::checked;
+using wirenet::run_parallel;
 
 namespace {
 
@@ -165,11 +165,8 @@ void remap_fixed_point(const py::buffer& source, const py::buffer& index, const 
       remap_range(in, batch, src_size, width, idx, codes, begin, end, static_cast<uint8_t*>(target), n);
     }
   };
-  std::vector<std::thread> pool;
-  const int64_t step = (n + workers - 1) / workers;
-  for (int w = 1; w < workers; ++w) pool.emplace_back(run, std::min(n, w * step), std::min(n, (w + 1) * step));
-  run(0, std::min(n, step));
-  for (auto& thread : pool) thread.join();
+  const int64_t step = (n + workers - 1) / workers;  // one contiguous range of pixels per thread
+  run_parallel(workers, workers, [&](int64_t k) { run(std::min(n, k * step), std::min(n, (k + 1) * step)); });
 }
 
 }  // namespace
