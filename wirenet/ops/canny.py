@@ -3,7 +3,8 @@
 The exact path is integer arithmetic throughout (OpenCV's int16 Sobel values, magnitudes and
 the sector test held in int32) followed by hysteresis as a breadth-first flood from the strong
 pixels (a parallel connected-component labelling where the flood would take too many steps); the
-forward pass equals OpenCV's output bit for bit. Gradients reach the input and both thresholds
+forward pass equals OpenCV's output bit for bit. On a CPU with the 3 x 3 aperture the same integers
+and the same flood run as wirenet's C++ loop (``csrc/canny.cpp``), a few rows at a time. Gradients reach the input and both thresholds
 through a smooth surrogate (sigmoid-smoothed thresholds on each pixel's hysteresis component, their
 width relative to the high threshold) attached by the straight-through trick, and ``soft=True``
 gives the fully smooth relaxation for training.

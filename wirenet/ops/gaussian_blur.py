@@ -96,7 +96,9 @@ def gaussian_blur(
         sizes 1 to 201, ``sigma`` 0.05 to 30, ``sigma_y != sigma`` and non-square kernels; cv2
         showed no fallback from this fixed-point path for 8-bit input. (A 1-pixel-high image
         makes cv2 drop the vertical kernel; reflection maps every row to the only one, which
-        gives the same result.)
+        gives the same result.) On a CPU the integers are summed by wirenet's C++ loop
+        (``csrc/gaussian_blur.cpp``, a stripe of rows at a time; ``WIRENET_NATIVE=0`` turns it
+        off), elsewhere by the tensor path; both give these values.
 
     Example:
         >>> img = torch.randint(0, 256, (2, 1, 32, 48), dtype=torch.uint8)
