@@ -162,10 +162,14 @@ def _line_logits(x, tilt, *, value=4.0, shape=(H, W)):
 
 def test_ridge_loss_is_lowest_for_the_labelled_tilted_line():
     x, tilt = torch.tensor([30.3], dtype=torch.float64), torch.tensor([0.2], dtype=torch.float64)
-    right = float(wire_ridge_loss(_line_logits(30.3, 0.2), x, tilt))
-    untilted = float(wire_ridge_loss(_line_logits(30.3, 0.0), x, tilt))  # right at the middle row only
-    shifted = float(wire_ridge_loss(_line_logits(36.3, 0.2), x, tilt))
-    assert right < 0.05 < untilted < shifted
+    for rank_weight, small in ((0.0, 0.05), (1.0, 0.06)):  # the ranking term adds log(1 + 59 e^-8) = 0.02
+        def loss(logits):
+            return float(wire_ridge_loss(logits, x, tilt, rank_weight=rank_weight))
+
+        right = loss(_line_logits(30.3, 0.2))
+        untilted = loss(_line_logits(30.3, 0.0))  # right at the middle row only
+        shifted = loss(_line_logits(36.3, 0.2))
+        assert right < small < untilted < shifted
 
 
 def test_ridge_loss_gradient_raises_the_wire_and_lowers_the_rest():
@@ -186,6 +190,46 @@ def test_ridge_loss_gradcheck_float64():
     x = torch.tensor([3.4, math.nan], dtype=torch.float64)
     tilt = torch.tensor([-0.3, 0.0], dtype=torch.float64)
     assert torch.autograd.gradcheck(lambda z: wire_ridge_loss(z, x, tilt, roi=(1, 1, 7, 5)), (logits,))
+
+
+def test_ridge_loss_ranking_term_pushes_down_what_outranks_the_wire_in_its_row():
+    # one background pixel (a rope's border) above the wire in one row; the rest of the row below it
+    logits = torch.full((1, 1, H, W), -2.0, dtype=torch.float64)
+    x, tilt = torch.tensor([20.0], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64)
+    logits[..., 20] = 1.0
+    logits[0, 0, 7, 40] = 3.0
+
+    def gradient(rank_weight):
+        z = logits.clone().requires_grad_(True)
+        wire_ridge_loss(z, x, tilt, rank_weight=rank_weight).backward()
+        return z.grad[0, 0]
+
+    plain, ranked = gradient(0.0), gradient(1.0)
+    extra = ranked - plain
+    # the ranking term lowers the pixel that outranks the wire, far more than an equal background
+    # pixel of another row, and raises the wire most in the row it is outranked in
+    assert float(extra[7, 40]) > 0 and float(extra[7, 40]) > 50 * float(extra[8, 40].abs())
+    assert float(extra[7, 20]) < float(extra[8, 20]) < 0
+    # the balanced cross-entropy alone weighs that pixel like any other background pixel of its value
+    assert float(plain[7, 40]) == pytest.approx(float(plain[8, 40]) * torch.sigmoid(torch.tensor(3.0)).item()
+                                                / torch.sigmoid(torch.tensor(-2.0)).item())
+    # the term only ranks: shifting a wire image's logits by a constant leaves it unchanged
+    base = wire_ridge_loss(logits, x, tilt, rank_weight=1.0) - wire_ridge_loss(logits, x, tilt, rank_weight=0.0)
+    shifted = (wire_ridge_loss(logits + 5, x, tilt, rank_weight=1.0)
+               - wire_ridge_loss(logits + 5, x, tilt, rank_weight=0.0))
+    assert float(base) == pytest.approx(float(shifted))
+
+
+def test_ridge_loss_ranking_term_is_zero_without_a_wire_pixel_and_keeps_gradients_finite():
+    logits = torch.randn(3, 1, 6, 9, dtype=torch.float64, requires_grad=True)
+    x = torch.tensor([math.nan, 40.0, 4.0], dtype=torch.float64)  # no wire; a line outside the map; one
+    tilt = torch.tensor([math.nan, 0.0, 0.2], dtype=torch.float64)
+    loss = wire_ridge_loss(logits, x, tilt)
+    loss.backward()
+    assert bool(torch.isfinite(logits.grad).all())
+    for k in (0, 1):  # only the background term: the same as without ranking
+        assert float(wire_ridge_loss(logits[k:k + 1], x[k:k + 1], tilt[k:k + 1]).detach()) == pytest.approx(
+            float(wire_ridge_loss(logits[k:k + 1], x[k:k + 1], tilt[k:k + 1], rank_weight=0.0).detach()))
 
 
 def test_ridge_loss_leaves_out_wire_images_of_unknown_tilt():

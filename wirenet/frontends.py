@@ -21,6 +21,7 @@ Example:
 
 from __future__ import annotations
 
+import math
 import os
 from typing import Any
 
@@ -127,8 +128,10 @@ def ridge_cnn(images: torch.Tensor, net: nn.Module, *, keep_fraction: float = 0.
 
 
 def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *,
-                    roi: tuple[int, int, int, int] | None = None, guard_px: float = 2.0) -> torch.Tensor:
-    """Dense supervision of a ridge map by the labelled wire line: balanced binary cross-entropy.
+                    roi: tuple[int, int, int, int] | None = None, guard_px: float = 2.0,
+                    rank_weight: float = 1.0) -> torch.Tensor:
+    """Dense supervision of a ridge map by the labelled wire line: balanced binary cross-entropy and a
+    per-row ranking term.
 
     Args:
         logits: ``(B, 1, H, W)`` ridge logits in the undistorted frame (:meth:`CNNFrontEnd.logits`).
@@ -136,12 +139,15 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
         tilt: ``(B,)`` its slope dx/dy (``nan``: unknown; such wire images add nothing).
         roi: ``(x0, y0, w, h)``, the region the accumulator sees (``None``: the whole map).
         guard_px: pixels between 0.5 and this far from the line count neither way.
+        rank_weight: weight of the ranking term (``0``: the balanced cross-entropy alone).
 
     Returns:
         0-d tensor, the mean over the images that have a term: on a wire image the mean BCE of its
         wire pixels (within half a pixel of the line ``u = x + tilt (v - (H - 1) / 2)``, one or two
-        per row) plus that of its background (farther than ``guard_px``); on an image without a
-        wire, that of its background alone. ``0`` (with a gradient) when no image has a term.
+        per row) plus that of its background (farther than ``guard_px``), plus ``rank_weight``
+        times the mean over its rows of ``-log`` of the wire pixels' share of the row's softmax
+        (the guard band left out); on an image without a wire, the background's BCE alone. ``0``
+        (with a gradient) when no image has a term.
 
     Notes:
         The detection loss reaches the network only through the accumulator's few winning lines,
@@ -149,6 +155,13 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
         the net at 0 % found). A twin knows the wire's line in every row, so the network can be
         told directly which pixels are wire; the two means weigh the one wire pixel of a row as
         much as its thousand others.
+
+        The accumulator then counts, row by row, the pixels that stand out: a rope's border or a
+        cable that outranks the wire in its rows wins the line, though its few pixels weigh
+        nothing in the background's mean. The ranking term (a softmax cross-entropy over each
+        row, the wire as the class) spends its gradient on exactly the pixels that outrank the
+        wire there. With it, ``examples/train_cnn_frontend.py`` on four views (seed 11) validated
+        22 of 24 frames instead of 16 (docs/learning.md, "The CNN front-end").
 
     Example:
         >>> logits = torch.zeros(1, 1, 6, 8, requires_grad=True)
@@ -185,9 +198,23 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
     neg, has_neg = mean_over(neg_loss, negative)
     usable = has_neg & (has_pos | ~wire) & ~(wire & torch.isnan(tilt))
     per_image = torch.where(has_pos, pos, torch.zeros_like(pos)) + neg
+    if rank_weight:
+        per_image = per_image + rank_weight * _row_rank_loss(z, positive, negative)
     if not bool(usable.any()):
         return logits.sum() * 0.0
     return per_image[usable].mean()
+
+
+def _row_rank_loss(z: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor) -> torch.Tensor:
+    """``(B,)``: per image, the mean over its rows with a wire pixel of ``logsumexp(row) - logsumexp(wire
+    pixels)`` over the row's wire and background pixels (``z``, masks ``(B, h, w)``); 0 without one."""
+    none = torch.full_like(z, -math.inf)
+    has_row = positive.any(dim=-1)  # (B, h)
+    row_all = torch.logsumexp(torch.where(positive | negative, z, none), dim=-1)
+    row_wire = torch.logsumexp(torch.where(positive, z, none), dim=-1)
+    # rows without a wire pixel (an image without a wire, a line leaving the region) add nothing
+    per_row = torch.where(has_row, row_all - torch.where(has_row, row_wire, row_all), torch.zeros_like(row_all))
+    return per_row.sum(dim=-1) / has_row.sum(dim=-1).clamp(min=1)
 
 
 class RidgeNet(nn.Module):
