@@ -161,7 +161,7 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
         nothing in the background's mean. The ranking term (a softmax cross-entropy over each
         row, the wire as the class) spends its gradient on exactly the pixels that outrank the
         wire there. With it, ``examples/train_cnn_frontend.py`` on four views (seed 11) validated
-        22 of 24 frames instead of 16 (docs/learning.md, "The CNN front-end").
+        22 of 24 frames instead of 17 (seed 12: 22) (docs/learning.md, "The CNN front-end").
 
     Example:
         >>> logits = torch.zeros(1, 1, 6, 8, requires_grad=True)
