@@ -9,6 +9,7 @@ import torch
 from wirenet import learn
 from wirenet.camera import CameraModel
 from wirenet.frontends import (
+    LOCAL_COLUMNS,
     CNNFrontEnd,
     RidgeNet,
     load_frontend,
@@ -63,7 +64,10 @@ def test_a_saturated_net_still_gives_a_sparse_map():
     images, _ = _batch([20, None])
     out = ridge_cnn(images, RidgeNet(channels=4, seed=2, bias=40.0), keep_fraction=0.05)
     assert float(out.detach().max()) == 255.0
-    assert 0 < float((out > 0).float().mean()) <= 0.05 + 1e-6
+    # the level is the 95th percentile of every 7th logit, so the share kept is 5 % up to that
+    # estimate's sampling error and ties (3 standard errors: 3.1 % of the pixels here); dense was 47-93 %
+    sampled = math.ceil(H * W / 7)
+    assert 0 < float((out > 0).float().mean()) <= 0.05 + 3 * math.sqrt(0.05 * 0.95 / sampled)
 
 
 def test_a_pixel_left_out_of_the_map_still_gets_a_gradient():
@@ -281,6 +285,22 @@ def test_noise_normalise_gives_the_same_input_in_any_light():
     assert height == pytest.approx(6 / (4 * np.sqrt(6) * 2), rel=0.15)
     flat = noise_normalise(torch.full((1, 1, H, W), 80, dtype=torch.uint8))
     assert bool(torch.isfinite(flat).all()) and float(flat.abs().max()) == 0.0
+
+
+def test_noise_normalise_ignores_shading_and_is_bounded():
+    rng = np.random.default_rng(1)
+    scene = torch.from_numpy(rng.normal(60, 2, (1, 1, H, W))).float()
+    scene[..., 30] += 8
+    v, u = torch.meshgrid(torch.arange(H, dtype=torch.float32), torch.arange(W, dtype=torch.float32), indexing="ij")
+    shaded = scene + 1.5 * u + 2.0 * v  # light falling off across the frame and down it
+    inner = slice(LOCAL_COLUMNS // 2, W - LOCAL_COLUMNS // 2)  # the border columns' means are replicated
+    torch.testing.assert_close(noise_normalise(shaded)[..., inner], noise_normalise(scene)[..., inner],
+                               rtol=0, atol=1e-4)
+    glare = scene.clone()
+    glare[..., 40:] += 180  # a step of 90 noise levels: saturates, keeps its sign
+    out = noise_normalise(glare)
+    assert float(out.abs().max()) < 4.0
+    assert float(out[..., 40].mean()) > 3.0 > -3.0 > float(out[..., 39].mean())
 
 
 @pytest.mark.parametrize("stripe", [5, 16, 40])

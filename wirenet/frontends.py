@@ -32,23 +32,26 @@ from torch import nn
 from wirenet.camera import CameraModel
 from wirenet.ops.undistort import Undistort
 
-__all__ = ["FRONTEND_FORMAT", "CNNFrontEnd", "RidgeNet", "load_frontend", "ridge_cnn", "ridge_logits", "save_frontend",
+__all__ = ["FRONTEND_FORMAT", "LOCAL_COLUMNS", "CNNFrontEnd", "RidgeNet", "load_frontend", "ridge_cnn", "ridge_logits", "save_frontend",
            "sparse_ridges", "wire_ridge_loss"]
 
 #: The ``format`` entry of a saved front-end file.
-FRONTEND_FORMAT = "wirenet-cnn-frontend/2"  # /2: noise-normalised input, the column layer
+FRONTEND_FORMAT = "wirenet-cnn-frontend/3"  # /2: noise-normalised input, the column layer; /3: local contrast
 
 
 def noise_normalise(images: torch.Tensor) -> torch.Tensor:
-    """Each image minus its mean, in units of its own pixel noise: what :func:`ridge_logits` feeds the network.
+    """Each pixel's local contrast in units of the image's own pixel noise, bounded: what
+    :func:`ridge_logits` feeds the network.
 
     Args:
         images: ``(B, 1, H, W)`` on the 0-255 scale (uint8 or float).
 
     Returns:
-        ``(B, 1, H, W)`` float32, ``(image - mean) / (4 s)`` with ``s`` the robust spread (1.4826
-        MAD) of the image's horizontal second differences, ``sqrt(6)`` times the pixel noise for
-        white noise, taken from every 4th row; at least 0.25 grey levels (a flat image).
+        ``(B, 1, H, W)`` float32, ``c tanh(d / c)`` with ``d = (image - local) / (4 s)`` and
+        ``c = 4``: ``local`` the mean of the pixel's row over the :data:`LOCAL_COLUMNS` columns
+        centred on it (replicated at the borders), ``s`` the robust spread (1.4826 MAD) of the
+        image's horizontal second differences, ``sqrt(6)`` times the pixel noise for white noise,
+        taken from every 4th row, at least 0.25 grey levels (a flat image).
 
     Notes:
         A dark session is the same scene with fewer grey levels: its wire is a few levels against
@@ -58,18 +61,38 @@ def noise_normalise(images: torch.Tensor) -> torch.Tensor:
         In noise units they are the same, and a ridge of a given signal-to-noise ratio gets
         the same answer in any light.
 
+        A wire is a local feature, and the network's ReLU layers extrapolate linearly: measured
+        from the image's mean, the glare and bright bands of a dark frame stood 20-40 noise units
+        out, beyond anything the bright training frames showed, and a trained net's logits there
+        reached 38 (a "line" in every LtoR session-3 frame of seed 11, 350 px from the wire). From
+        the row's local mean and bounded at 4 units (16 spreads; a bright session's wire stands
+        at 2-5), shading and glare look alike in every session, and a step edge saturates while
+        keeping its shape. With the ranking term of :func:`wire_ridge_loss`,
+        ``examples/train_cnn_frontend.py`` on four views found 14 and 13 of 24 session-3 frames
+        of twin seeds 11 and 12, against 11 and 9 with the image's mean (docs/learning.md, "The
+        CNN front-end").
+
     Example:
         >>> x = noise_normalise(torch.randint(0, 256, (2, 1, 16, 16), dtype=torch.uint8))
-        >>> x.shape, x.dtype
-        (torch.Size([2, 1, 16, 16]), torch.float32)
+        >>> x.shape, x.dtype, bool(x.abs().max() < 4)
+        (torch.Size([2, 1, 16, 16]), torch.float32, True)
     """
     x = images.to(torch.float32)
     sample = x[:, 0, ::4]
     d2 = (sample[..., 2:] - 2 * sample[..., 1:-1] + sample[..., :-2]).flatten(1)
     median = d2.median(dim=1, keepdim=True).values
     spread = 1.4826 * (d2 - median).abs().median(dim=1).values.clamp(min=0.25)
-    mean = x.flatten(1).mean(dim=1)
-    return (x - mean.view(-1, 1, 1, 1)) / (4.0 * spread.view(-1, 1, 1, 1))
+    half = LOCAL_COLUMNS // 2
+    local = F.avg_pool2d(F.pad(x, (half, half, 0, 0), mode="replicate"), (1, LOCAL_COLUMNS), stride=1)
+    contrast = (x - local) / (4.0 * spread.view(-1, 1, 1, 1))
+    return _INPUT_BOUND * torch.tanh(contrast / _INPUT_BOUND)
+
+
+#: Columns of the row over which :func:`noise_normalise` takes each pixel's local mean.
+LOCAL_COLUMNS = 15
+
+#: :func:`noise_normalise`'s soft bound, in its units (4 spreads of the second differences).
+_INPUT_BOUND = 4.0
 
 
 def ridge_logits(images: torch.Tensor, net: nn.Module) -> torch.Tensor:
