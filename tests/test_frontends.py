@@ -303,6 +303,12 @@ def test_noise_normalise_ignores_shading_and_is_bounded():
     assert float(out[..., 40].mean()) > 3.0 > -3.0 > float(out[..., 39].mean())
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 6, 2), (1, 6, 8), (1, 2, 6, 8)])
+def test_noise_normalise_names_a_bad_shape(shape):
+    with pytest.raises(ValueError, match=r"images must be \(B, 1, H, W\) with W >= 3"):
+        noise_normalise(torch.zeros(shape, dtype=torch.uint8))
+
+
 @pytest.mark.parametrize("stripe", [5, 16, 40])
 def test_the_net_in_stripes_gives_the_whole_images_values(stripe, monkeypatch):
     """Without autograd the net runs an image and a stripe of rows at a time (with the 16 rows each

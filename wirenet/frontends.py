@@ -53,6 +53,9 @@ def noise_normalise(images: torch.Tensor) -> torch.Tensor:
         image's horizontal second differences, ``sqrt(6)`` times the pixel noise for white noise,
         taken from every 4th row, at least 0.25 grey levels (a flat image).
 
+    Raises:
+        ValueError: ``images`` is not ``(B, 1, H, W)`` or is under 3 pixels wide.
+
     Notes:
         A dark session is the same scene with fewer grey levels: its wire is a few levels against
         noise of one or two. Scaled to 0-255 alone, the network would see a bright session's wire
@@ -77,6 +80,9 @@ def noise_normalise(images: torch.Tensor) -> torch.Tensor:
         >>> x.shape, x.dtype, bool(x.abs().max() < 4)
         (torch.Size([2, 1, 16, 16]), torch.float32, True)
     """
+    if images.dim() != 4 or images.shape[1] != 1 or images.shape[-1] < 3:
+        raise ValueError(f"images must be (B, 1, H, W) with W >= 3 (the noise is read from second differences "
+                         f"along the rows), got {tuple(images.shape)}")
     x = images.to(torch.float32)
     sample = x[:, 0, ::4]
     d2 = (sample[..., 2:] - 2 * sample[..., 1:-1] + sample[..., :-2]).flatten(1)
