@@ -32,8 +32,8 @@ from torch import nn
 from wirenet.camera import CameraModel
 from wirenet.ops.undistort import Undistort
 
-__all__ = ["FRONTEND_FORMAT", "LOCAL_COLUMNS", "CNNFrontEnd", "RidgeNet", "load_frontend", "ridge_cnn", "ridge_logits", "save_frontend",
-           "sparse_ridges", "wire_ridge_loss"]
+__all__ = ["FRONTEND_FORMAT", "LOCAL_COLUMNS", "CNNFrontEnd", "RidgeNet", "load_frontend", "noise_normalise",
+           "ridge_cnn", "ridge_logits", "save_frontend", "sparse_ridges", "wire_ridge_loss"]
 
 #: The ``format`` entry of a saved front-end file.
 FRONTEND_FORMAT = "wirenet-cnn-frontend/3"  # /2: noise-normalised input, the column layer; /3: local contrast
