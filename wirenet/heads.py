@@ -31,8 +31,8 @@ from torch import nn
 from wirenet.detection import Detection
 from wirenet.ops.hough import HoughGrid
 
-__all__ = ["Frame", "SoftDetections", "hough_average", "peak_subpixel", "soft_argmax", "HoughAverage",
-           "PeakSubpixel", "SoftArgmax"]
+__all__ = ["Frame", "SoftDetections", "hough_average", "middle_row_x", "peak_subpixel", "soft_argmax",
+           "HoughAverage", "PeakSubpixel", "SoftArgmax"]
 
 _WINDOW_WEIGHTS = ("count", "length")
 _SEGMENT_X = ("middle_row", "midpoint")
@@ -212,8 +212,15 @@ def _check_accumulator(accumulator: torch.Tensor, grid: HoughGrid) -> None:
                          "e.g. wirenet.ops.segments.vertical_band(5.0)")
 
 
-def _cell_x(grid: HoughGrid, frame: Frame, dtype: torch.dtype) -> torch.Tensor:
-    """``(Θ, R)``: the x at the frame's middle row of each cell's line, in the uncropped frame."""
+def middle_row_x(grid: HoughGrid, frame: Frame, dtype: torch.dtype = torch.float64) -> torch.Tensor:
+    """``(Θ, R)``: the x at the frame's middle row of each accumulator cell's line, in the uncropped frame.
+
+    Example:
+        >>> from wirenet.ops.hough import hough_grid
+        >>> grid = hough_grid(50, 40, thetas=torch.tensor([0.0]))
+        >>> float(middle_row_x(grid, Frame(50, 40, x0=5))[0, grid.rho_offset + 10])
+        15.0
+    """
     thetas = grid.thetas.to(dtype)
     rho = (torch.arange(grid.num_rho, device=thetas.device, dtype=dtype) - grid.rho_offset) * grid.rho
     row = (frame.height - 1) / 2 - frame.y0  # the middle row in crop coordinates
@@ -233,7 +240,7 @@ def _window_lines(accumulator: torch.Tensor, grid: HoughGrid, frame: Frame, wind
     dtype = accumulator.dtype if accumulator.is_floating_point() else torch.float32
     votes = accumulator.to(dtype)
     num_rho = votes.shape[2]
-    cell_x = _cell_x(grid, frame, dtype)  # (Θ, R)
+    cell_x = middle_row_x(grid, frame, dtype)  # (Θ, R)
     peak = votes.detach().flatten(1).argmax(dim=1)
     index = torch.arange(votes.shape[0], device=votes.device)
     centre = cell_x.flatten()[peak]

@@ -91,7 +91,7 @@ from wirenet.camera import CameraModel
 from wirenet.data import infer_view, read_gray
 from wirenet.detection import Detection
 from wirenet.frontends import CNNFrontEnd, RidgeNet, load_frontend, save_frontend, sparse_ridges, wire_ridge_loss
-from wirenet.heads import Frame, SoftDetections, soft_argmax
+from wirenet.heads import Frame, SoftDetections, middle_row_x, soft_argmax
 from wirenet.ops.canny import mean_gradient
 from wirenet.ops.hough import hough_accumulator, hough_grid
 from wirenet.ops.segments import vertical_band
@@ -493,14 +493,6 @@ def _forward(pipeline: Pipeline, images: torch.Tensor, *, end_to_end: float = 1.
     return pipeline.head((accumulator, grid), frame), accumulator, grid, frame, logits, (x0, y0, w, h)
 
 
-def _cell_x(grid, frame: Frame, dtype: torch.dtype) -> torch.Tensor:
-    """``(Θ, R)`` x at the frame's middle row of each cell's line (uncropped frame)."""
-    thetas = grid.thetas.to(dtype)
-    rho = (torch.arange(grid.num_rho, device=thetas.device, dtype=dtype) - grid.rho_offset) * grid.rho
-    row = (frame.height - 1) / 2 - frame.y0
-    return (rho[None, :] - row * torch.sin(thetas)[:, None]) / torch.cos(thetas)[:, None] + frame.x0
-
-
 def detection_loss(out: SoftDetections, accumulator: torch.Tensor, grid, frame: Frame, truth: torch.Tensor,
                    min_votes: torch.Tensor, *, separation_weight: float = 1.0, support_weight: float = 1.0,
                    x_weight: float = 1.0, found_weight: float = 1.0) -> tuple[torch.Tensor, dict[str, float]]:
@@ -537,7 +529,7 @@ def detection_loss(out: SoftDetections, accumulator: torch.Tensor, grid, frame: 
     wire = ~torch.isnan(truth)
     tolerance = reference_tolerance(frame.width)
     log_votes = torch.log1p(accumulator.to(dtype).flatten(1))
-    cell_x = _cell_x(grid, frame, dtype).flatten()
+    cell_x = middle_row_x(grid, frame, dtype).flatten()
     near = (cell_x[None] - torch.nan_to_num(truth)[:, None]).abs() <= max(tolerance, 3.0)
     none = torch.full_like(log_votes, -math.inf)
     h = _HINGE_SOFTNESS
