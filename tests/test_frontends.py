@@ -185,8 +185,31 @@ def test_ridge_loss_gradient_raises_the_wire_and_lowers_the_rest():
     v = 5
     u = round(20.0 + 0.1 * (v - (H - 1) / 2))
     assert float(g[0, v, u]) < 0 < float(g[0, v, u + 5])
-    assert float(g[0, v, u + 1]) == 0.0  # within the guard band: neither wire nor background
+    assert float(g[0, v, u + 1]) > 0  # within the guard band: ranked below the wire ...
     assert bool((g[1] > 0).all())  # no wire: every pixel is background
+    plain = logits.detach().clone().requires_grad_(True)
+    wire_ridge_loss(plain, x, tilt, rank_weight=0.0).backward()
+    assert float(plain.grad[0, 0, v, u + 1]) == 0.0  # ... but neither wire nor background to the cross-entropy
+
+
+def test_ridge_loss_ranking_term_places_the_peak_on_the_wire_pixel():
+    # a ridge peaking one pixel beside the labelled line (the trained nets' failure): the
+    # cross-entropy cannot tell it from one peaking on the line, the ranking term can
+    x, tilt = torch.tensor([20.0], dtype=torch.float64), torch.tensor([0.0], dtype=torch.float64)
+
+    def ridge(neighbour):
+        logits = torch.full((1, 1, H, W), -4.0, dtype=torch.float64)
+        logits[..., 19:22] = torch.tensor([1.0, 3.0, neighbour], dtype=torch.float64)
+        return logits.requires_grad_(True)
+
+    on, beside = ridge(1.0), ridge(5.0)
+    assert float(wire_ridge_loss(beside, x, tilt, rank_weight=0.0).detach()) == pytest.approx(
+        float(wire_ridge_loss(on, x, tilt, rank_weight=0.0).detach()))  # the neighbour is in the guard band
+    assert float(wire_ridge_loss(beside, x, tilt).detach()) > float(wire_ridge_loss(on, x, tilt).detach()) + 1.0
+    wire_ridge_loss(beside, x, tilt).backward()
+    g = beside.grad[0, 0, 7]
+    assert float(g[20]) < 0 < float(g[21])  # raise the wire's pixel, lower the misplaced peak
+    assert float(g[21]) > 10 * float(g[19])  # and mostly the peak, not the other side
 
 
 def test_ridge_loss_gradcheck_float64():

@@ -175,8 +175,8 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
         wire pixels (within half a pixel of the line ``u = x + tilt (v - (H - 1) / 2)``, one or two
         per row) plus that of its background (farther than ``guard_px``), plus ``rank_weight``
         times the mean over its rows of ``-log`` of the wire pixels' share of the row's softmax
-        (the guard band left out); on an image without a wire, the background's BCE alone. ``0``
-        (with a gradient) when no image has a term.
+        (the guard band included: the wire must also outrank its neighbours); on an image without a
+        wire, the background's BCE alone. ``0`` (with a gradient) when no image has a term.
 
     Notes:
         The detection loss reaches the network only through the accumulator's few winning lines,
@@ -191,6 +191,11 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
         row, the wire as the class) spends its gradient on exactly the pixels that outrank the
         wire there. With it, ``examples/train_cnn_frontend.py`` on four views (seed 11) validated
         22 of 24 frames instead of 17 (seed 12: 22) (docs/learning.md, "The CNN front-end").
+
+        The cross-entropy leaves the guard band out (a wire blurred over two or three pixels makes
+        its neighbours wire-like), but the ranking term takes it in: without it nothing placed the
+        row's largest logit on the wire's own pixel rather than one or two beside it, and the trained
+        nets' ridges sat 1-2 px off in whole views (the accumulator then votes for the wrong pixel).
 
     Example:
         >>> logits = torch.zeros(1, 1, 6, 8, requires_grad=True)
@@ -228,18 +233,18 @@ def wire_ridge_loss(logits: torch.Tensor, x: torch.Tensor, tilt: torch.Tensor, *
     usable = has_neg & (has_pos | ~wire) & ~(wire & torch.isnan(tilt))
     per_image = torch.where(has_pos, pos, torch.zeros_like(pos)) + neg
     if rank_weight:
-        per_image = per_image + rank_weight * _row_rank_loss(z, positive, negative)
+        per_image = per_image + rank_weight * _row_rank_loss(z, positive)
     if not bool(usable.any()):
         return logits.sum() * 0.0
     return per_image[usable].mean()
 
 
-def _row_rank_loss(z: torch.Tensor, positive: torch.Tensor, negative: torch.Tensor) -> torch.Tensor:
+def _row_rank_loss(z: torch.Tensor, positive: torch.Tensor) -> torch.Tensor:
     """``(B,)``: per image, the mean over its rows with a wire pixel of ``logsumexp(row) - logsumexp(wire
-    pixels)`` over the row's wire and background pixels (``z``, masks ``(B, h, w)``); 0 without one."""
+    pixels)`` (``z`` and the wire mask ``(B, h, w)``); 0 without one."""
     none = torch.full_like(z, -math.inf)
     has_row = positive.any(dim=-1)  # (B, h)
-    row_all = torch.logsumexp(torch.where(positive | negative, z, none), dim=-1)
+    row_all = torch.logsumexp(z, dim=-1)
     row_wire = torch.logsumexp(torch.where(positive, z, none), dim=-1)
     # rows without a wire pixel (an image without a wire, a line leaving the region) add nothing
     per_row = torch.where(has_row, row_all - torch.where(has_row, row_wire, row_all), torch.zeros_like(row_all))
