@@ -44,7 +44,8 @@ def run(args: argparse.Namespace, root: Path) -> None:
     start = time.perf_counter()
     code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--frontend", "cnn",
                     "--preset", args.preset, "--out", str(out), "--epochs", str(args.epochs), "--patience", str(args.patience),
-                    "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--no-progress"])
+                    "--batch-size", str(args.batch_size), "--seed", str(args.seed), "--augment", args.augment,
+                    "--no-progress"])
     if code:
         raise SystemExit(code)
     print(f"trained in {time.perf_counter() - start:.0f} s -> {out}", flush=True)
@@ -95,6 +96,8 @@ if __name__ == "__main__":
     parser.add_argument("--patience", type=int, default=6,
                         help="epochs without a better validation rate or loss before stopping (the network starts slowly)")
     parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--augment", choices=learn.AUGMENTS, default="none",
+                        help="exposure: train and validate on darker and brighter copies too (wirenet learn --augment)")
     args = parser.parse_args()
     torch.set_num_threads(1)
     if args.dir:
