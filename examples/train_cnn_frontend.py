@@ -1,10 +1,12 @@
 """Train the small CNN front-end on sessions 1, 2, 4 of a twin and test it on session 3, beside the classical default.
 
-    python examples/train_cnn_frontend.py                            # RtoR, scale 0.25: a few minutes
-    python examples/train_cnn_frontend.py --views LtoL LtoR RtoL RtoR --dir runs/cnn   # about 15 minutes
+    python examples/train_cnn_frontend.py                            # RtoR, scale 0.25: about 7 minutes
+    python examples/train_cnn_frontend.py --views LtoL LtoR RtoL RtoR --dir runs/cnn   # about 25 minutes
 
 Renders a twin, splits sessions 1, 2, 4 into training and validation images (two thirds / one
-third of each cell), trains ``wirenet learn --frontend cnn`` (the weights go next to the params
+third of each cell), adds each of them rendered again without its wire (``--no-bare-copies``
+leaves them out; without them the learnt found threshold never sees a frame to stay silent on,
+and the net reported a wire on 42 of 48 frames without one), trains ``wirenet learn --frontend cnn`` (the weights go next to the params
 file, as ``cnn.VIEW.cnn.pt``), and runs it and the classical default (the ``--preset`` front-end
 with its hand-set values, the same accumulator and head) on session 3, beside wirenet's own
 detector (untrained) for scale. Prints the detection rate and error of each in the Table IX
@@ -14,12 +16,14 @@ layout and a before/after table.
 from __future__ import annotations
 
 import argparse
+import csv
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+import cv2
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -28,7 +32,32 @@ from learn_thresholds import detect_rows, hand_set_params  # the sibling example
 
 from wirenet import learn, metrics, paper
 from wirenet.cli import main as wirenet
-from wirenet.synth import render_twin
+from wirenet.synth import render_frame, render_twin
+
+
+def add_bare_copies(folder: Path, *, scale: float, seed: int) -> None:
+    """Add to a labelled twin folder each wire frame rendered again without its wire (``bare/...``, no label x).
+
+    A twin holds a frame without a wire in about 3 % of its frames, so a few dozen training frames
+    give the head's found threshold next to no example of what to stay below.
+    """
+    with open(folder / "labels.csv", newline="", encoding="utf-8") as handle:
+        reader = csv.DictReader(handle)
+        fields, rows = reader.fieldnames, list(reader)
+    bare_rows = []
+    for row in rows:
+        if not row["x"] or row["file"].startswith("bare/"):
+            continue
+        image, _ = render_frame(row["view"], int(row["session"]), int(row["index"]), scale=scale, seed=seed,
+                                with_wire=False)
+        file = f"bare/{row['file']}"
+        (folder / file).parent.mkdir(parents=True, exist_ok=True)
+        cv2.imwrite(str(folder / file), image, [cv2.IMWRITE_JPEG_QUALITY, 92])  # as render_twin encodes
+        bare_rows.append({**row, "file": file, "x": "", "tilt": "", "wire_contrast": ""})
+    with open(folder / "labels.csv", "w", newline="", encoding="utf-8") as handle:
+        writer = csv.DictWriter(handle, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(rows + bare_rows)
 
 
 def run(args: argparse.Namespace, root: Path) -> None:
@@ -40,6 +69,9 @@ def run(args: argparse.Namespace, root: Path) -> None:
     train_dir = learn.split_twin(twin, root / "train", sessions=(1, 2, 4), keep=lambda k: k < n_train)
     val_dir = learn.split_twin(twin, root / "val", sessions=(1, 2, 4), keep=lambda k: k >= n_train)
     test_dir = learn.split_twin(twin, root / "test", sessions=(3,))
+    if args.bare_copies:
+        for folder in (train_dir, val_dir):
+            add_bare_copies(folder, scale=args.scale, seed=args.seed)
     out = root / "cnn.json"
     start = time.perf_counter()
     code = wirenet(["learn", "--train", str(train_dir), "--val", str(val_dir), "--frontend", "cnn",
@@ -96,6 +128,9 @@ if __name__ == "__main__":
     parser.add_argument("--patience", type=int, default=6,
                         help="epochs without a better validation rate or loss before stopping (the network starts slowly)")
     parser.add_argument("--batch-size", type=int, default=2)
+    parser.add_argument("--bare-copies", action=argparse.BooleanOptionalAction, default=True,
+                        help="also train and validate on each wire frame rendered again without its wire, so "
+                             "that the head learns when to say 'no wire' (default: on)")
     parser.add_argument("--augment", choices=learn.AUGMENTS, default="none",
                         help="exposure: train and validate on darker and brighter copies too (wirenet learn --augment)")
     args = parser.parse_args()
