@@ -6,8 +6,8 @@
 Renders a twin, splits sessions 1, 2, 4 into training and validation images (two thirds / one
 third of each cell), adds each of them rendered again without its wire (``--no-bare-copies``
 leaves them out; without them the learnt found threshold never sees a frame to stay silent on,
-and the net reported a wire on 90 of 96 frames without one), trains ``wirenet learn --frontend cnn`` (the weights go next to the params
-file, as ``cnn.VIEW.cnn.pt``), and runs it and the classical default (the ``--preset`` front-end
+and the net reported a wire on 90 of 96 frames without one), trains ``wirenet learn --frontend
+cnn`` (the weights go next to the params file, as ``cnn.VIEW.cnn.pt``), and runs it and the classical default (the ``--preset`` front-end
 with its hand-set values, the same accumulator and head) on session 3, beside wirenet's own
 detector (untrained) for scale. Prints the detection rate and error of each in the Table IX
 layout and a before/after table.
