@@ -134,6 +134,36 @@ def test_resume_continues_where_it_stopped(tmp_path):
     assert resumed["training"]["RtoR"]["evaluations"] == whole["training"]["RtoR"]["evaluations"] == 12
 
 
+def test_early_stopping_waits_while_the_validation_loss_falls(tmp_path, monkeypatch):
+    # A net that starts by reporting nothing scores the frames without a wire as right; its first
+    # trained epochs score lower while their loss falls. Scripted validations (rate %, loss) per epoch:
+    script = iter([(50.0, 30.0), (33.0, 20.0), (33.0, 10.0), (17.0, 5.0), (67.0, 4.0), (50.0, 4.5), (50.0, 6.0),
+                   (100.0, 0.1)])
+    monkeypatch.setattr(learn, "evaluate", lambda *a, **k: dict(zip(("rate", "loss"), next(script))))
+    train_dir = _labelled(tmp_path / "train", [20, None])
+    logged = []
+    result = learn.train(train_dir, train_dir, out=tmp_path / "p.json", epochs=7, patience=2, batch_size=2,
+                         progress=False, log=logged.append, plot=None)
+    info = result["training"]["RtoR"]
+    # the rate alone would have stopped after epoch 2; the falling loss keeps it going until
+    # epochs 5 and 6 improve neither, and the parameters kept are those of the best rate
+    assert [h["epoch"] for h in info["history"]] == [0, 1, 2, 3, 4, 5, 6]
+    assert info["best_epoch"] == 4 and info["val_rate"] == 67.0
+    assert any("stopped after epoch 6" in m for m in logged)
+
+
+def test_an_epoch_improves_by_its_rate_first_or_by_a_lower_loss():
+    vs = {"best": {"val_rate": 50.0, "val_loss": 3.0}, "lowest_val_loss": 2.0, "history": []}
+    assert learn._epoch_improves({"rate": 67.0, "loss": 9.0}, vs) == (True, False)
+    assert learn._epoch_improves({"rate": 50.0, "loss": 2.5}, vs) == (True, False)  # same rate, lower loss than the pick's
+    assert learn._epoch_improves({"rate": 33.0, "loss": 1.0}, vs) == (False, True)
+    assert learn._epoch_improves({"rate": 50.0, "loss": 3.0}, vs) == (False, False)
+    # a checkpoint without the lowest loss: taken from the history before this epoch
+    old = {"best": vs["best"], "history": [{"val_loss": 3.0}, {"val_loss": 1.5}, {"val_loss": 9.9}]}
+    assert learn._epoch_improves({"rate": 0.0, "loss": 1.6}, old) == (False, False)
+    assert learn._epoch_improves({"rate": 0.0, "loss": 1.4}, old) == (False, True)
+
+
 def test_out_in_a_folder_not_made_yet(tmp_path):
     train_dir = _labelled(tmp_path / "train", [20, None])
     out = tmp_path / "runs" / "new" / "p.json"

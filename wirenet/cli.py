@@ -164,7 +164,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--epochs", type=_positive_int, default=6,
                        help="passes over --train (random search: candidates); default 6")
     learn.add_argument("--patience", type=_positive_int, default=3,
-                       help="stop after this many epochs without a better validation rate (default 3)")
+                       help="stop after this many epochs without a better validation rate or loss (default 3)")
     learn.add_argument("--batch-size", type=_positive_int, default=4)
     learn.add_argument("--lr-scale", type=_positive_float, default=1.0, help="factor on every step size")
     learn.add_argument("--seed", type=int, default=0)

@@ -675,7 +675,9 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         search: ``"gradient"`` (Adam through the surrogates) or ``"random"`` (the baseline, same
             number of pipeline evaluations).
         epochs: passes over the training images (for ``random``: candidates, the first the hand-set values).
-        patience: stop after this many epochs without a better validation rate (gradient only).
+        patience: stop after this many epochs in a row in which neither the validation rate nor
+            the validation loss improved on its best so far (gradient only; the parameters kept
+            are still those of the best rate, see :func:`_epoch_improves`).
         batch_size: images per step.
         lr_scale: factor on every step size.
         seed: data order, CNN initialisation and random draws.
@@ -810,6 +812,7 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             vs["history"].append({"epoch": 0, "train_loss": None, "val_rate": metrics0["rate"],
                                   "val_loss": metrics0["loss"], "values": get_values(pipeline)})
             vs["best"] = _snapshot(pipeline, metrics0, 0)
+            vs["lowest_val_loss"] = metrics0["loss"]
             vs["hand_set_val_rate"] = metrics0["rate"]
         desc = f"learn {preset if frontend == 'paper' else 'cnn'} {v} ({search})"
         from tqdm.auto import tqdm
@@ -856,14 +859,18 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
                 vs["history"].append({"epoch": epoch, "train_loss": train_loss, "val_rate": val["rate"],
                                       "val_loss": val["loss"], "values": get_values(pipeline)})
                 bar.set_postfix(loss=f"{train_loss:.3f}", val=f"{val['rate']:.0f}%")
-                if (val["rate"], -val["loss"]) > (vs["best"]["val_rate"], -vs["best"]["val_loss"]):
+                better_pick, lower_loss = _epoch_improves(val, vs)
+                if better_pick:
                     vs["best"] = _snapshot(pipeline, val, epoch)
+                if lower_loss:
+                    vs["lowest_val_loss"] = val["loss"]
+                if better_pick or lower_loss:
                     vs["bad_epochs"] = 0
                 else:
                     vs["bad_epochs"] += 1
                     if search == "gradient" and vs["bad_epochs"] >= patience:
                         vs["done"] = True
-                        log(f"{v}: no better validation rate for {patience} epochs, stopped after epoch {epoch}")
+                        log(f"{v}: no better validation rate or loss for {patience} epochs, stopped after epoch {epoch}")
                 vs["model"] = pipeline.state_dict()
                 vs["optim"] = optimizer.state_dict() if optimizer is not None else None
                 vs["seconds"] = time.perf_counter() - start
@@ -895,6 +902,23 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
     save_params(out, result)
     _plot(result, Path(plot) if plot else out.with_suffix(".png"), log)
     return result
+
+
+def _epoch_improves(val: dict[str, float], vs: dict[str, Any]) -> tuple[bool, bool]:
+    """Whether an epoch's validation ``val`` gives a better pick than ``vs["best"]`` (a higher
+    rate; at the same rate, a lower loss), and whether it lowers the lowest validation loss so far.
+
+    The pick is rate first, since the rate is what the parameters are for. Early stopping waits
+    while either improves: a CNN front-end that starts by reporting nothing scores every frame
+    without a wire as right, and its first trained epochs, which report lines, score lower while
+    its validation loss falls by five times or more (measured: RtoL of two twin seeds, stopped
+    after six epochs under a rule that waited for the rate alone).
+    """
+    lowest = vs.get("lowest_val_loss")
+    if lowest is None:  # a checkpoint written before the lowest loss was kept
+        lowest = min((h["val_loss"] for h in vs["history"][:-1]), default=math.inf)
+    better_pick = (val["rate"], -val["loss"]) > (vs["best"]["val_rate"], -vs["best"]["val_loss"])
+    return better_pick, val["loss"] < lowest
 
 
 def _median_mean_gradient(pipeline: Pipeline, data, batch_size: int) -> float:
