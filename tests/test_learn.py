@@ -150,6 +150,18 @@ def test_early_stopping_waits_while_the_validation_loss_falls(tmp_path, monkeypa
     assert [h["epoch"] for h in info["history"]] == [0, 1, 2, 3, 4, 5, 6]
     assert info["best_epoch"] == 4 and info["val_rate"] == 67.0
     assert any("stopped after epoch 6" in m for m in logged)
+    assert not any("no epoch beat epoch 0" in m for m in logged)
+
+
+def test_a_run_that_never_beats_epoch_0_says_what_it_kept(tmp_path, monkeypatch):
+    script = iter([(50.0, 30.0), (33.0, 40.0), (17.0, 50.0)])
+    monkeypatch.setattr(learn, "evaluate", lambda *a, **k: dict(zip(("rate", "loss"), next(script))))
+    train_dir = _labelled(tmp_path / "train", [20, None])
+    logged = []
+    result = learn.train(train_dir, train_dir, out=tmp_path / "p.json", epochs=2, batch_size=2, progress=False,
+                         log=logged.append, plot=None)
+    assert result["training"]["RtoR"]["best_epoch"] == 0
+    assert any("no epoch beat epoch 0" in m and "the hand-set values are kept" in m for m in logged)
 
 
 def test_an_epoch_improves_by_its_rate_first_or_by_a_lower_loss():

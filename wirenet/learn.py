@@ -899,6 +899,10 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
         }
         log(f"{v}: validation rate {vs['hand_set_val_rate']:.1f}% hand-set -> {best['val_rate']:.1f}% "
             f"(epoch {best['epoch']}, {vs['evaluations']} pipeline evaluations, {vs.get('seconds', 0):.0f} s)")
+        if best["epoch"] == 0 and len(vs["history"]) > 1:
+            kept = "the untrained network's weights" if frontend == "cnn" else "the hand-set values"
+            log(f"{v}: no epoch beat epoch 0 on the validation images; {kept} are kept "
+                f"(more --epochs or --patience, or more training images, may help)")
     save_params(out, result)
     _plot(result, Path(plot) if plot else out.with_suffix(".png"), log)
     return result
