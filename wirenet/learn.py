@@ -901,8 +901,9 @@ def train(train_dir: str | os.PathLike, val_dir: str | os.PathLike, *, out: str 
             f"(epoch {best['epoch']}, {vs['evaluations']} pipeline evaluations, {vs.get('seconds', 0):.0f} s)")
         if best["epoch"] == 0 and len(vs["history"]) > 1:
             kept = "the untrained network's weights" if frontend == "cnn" else "the hand-set values"
-            log(f"{v}: no epoch beat epoch 0 on the validation images; {kept} are kept "
-                f"(more --epochs or --patience, or more training images, may help)")
+            hint = ("more --epochs or --patience, or more training images" if search == "gradient"
+                    else "more --epochs, i.e. candidates")
+            log(f"{v}: no epoch beat epoch 0 on the validation images; {kept} are kept ({hint} may help)")
     save_params(out, result)
     _plot(result, Path(plot) if plot else out.with_suffix(".png"), log)
     return result
