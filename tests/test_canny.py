@@ -192,6 +192,22 @@ def test_threshold_rule(t1, t2, aperture, l2):
     _check_against_opencv([img, _make_image("random", 40, 48, 8)], t1, t2, aperture_size=aperture, l2_gradient=l2)
 
 
+@pytest.mark.parametrize("int_min", [False, True], ids=["opencv-5-saturates", "opencv-4-int-min"])
+@pytest.mark.parametrize("aperture,high", [(3, 3e9), (3, math.inf), (7, 1e12)])
+def test_thresholds_beyond_int32_follow_the_installed_opencv(monkeypatch, int_min, aperture, high):
+    """A floored threshold beyond int32 keeps no edge where OpenCV saturates it (5.x) and every
+    candidate where it becomes INT_MIN (4.x); both rules are run, and the installed cv2's against cv2."""
+    monkeypatch.setattr(canny_module, "overflow_gives_int_min", lambda: int_min)
+    img = _make_image("blurred", 40, 48, 7)
+    batch = torch.from_numpy(img)[None, None]
+    got = canny(batch, 10, high, aperture_size=aperture)[0, 0].numpy()
+    every_candidate = canny(batch, 10, 10, aperture_size=aperture)[0, 0].numpy()
+    assert every_candidate.any()
+    np.testing.assert_array_equal(got, every_candidate if int_min else np.zeros_like(got))
+    if int_min == (int(cv2.__version__.split(".")[0]) < 5):
+        np.testing.assert_array_equal(got.astype(np.uint8), _reference_opencv_canny(img, 10, high, aperture, False))
+
+
 @pytest.mark.parametrize("aperture", [3, 5])
 def test_l2_threshold_at_exact_square_roots(aperture):
     # A threshold t with t*t right at a magnitude dx^2+dy^2 is where float and integer rules could part.

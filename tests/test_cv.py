@@ -163,20 +163,27 @@ def test_hough_lines_p_walks_off_a_short_horizontal_line_as_opencv_does():
     assert expected.tolist() == [[14, 15, 33, 15]] and got.tolist() == expected.tolist()
 
 
-@pytest.mark.parametrize("kwargs,match", [
-    ({"rho": 0}, "rho"), ({"rho": float("nan")}, "rho"), ({"theta": -0.1}, "theta"),
-    ({"threshold": -1}, "threshold"), ({"threshold": 2.5}, "threshold"), ({"threshold": True}, "threshold"),
-    ({"minLineLength": -1}, "minLineLength"), ({"maxLineGap": -0.5}, "maxLineGap"),
-    ({"maxLineGap": float("inf")}, "maxLineGap"),
+@pytest.mark.parametrize("kwargs,match,opencv_refuses", [
+    ({"rho": 0}, "rho", "always"), ({"rho": float("nan")}, "rho", "always"), ({"theta": -0.1}, "theta", "always"),
+    ({"threshold": -1}, "threshold", "from 5"), ({"threshold": 2.5}, "threshold", "not checked"),
+    ({"threshold": True}, "threshold", "always"),
+    ({"minLineLength": -1}, "minLineLength", "from 5"), ({"maxLineGap": -0.5}, "maxLineGap", "from 5"),
+    ({"maxLineGap": float("inf")}, "maxLineGap", "from 5"),
 ])
-def test_hough_lines_p_bad_arguments_are_named(kwargs, match):
+def test_hough_lines_p_bad_arguments_are_named(kwargs, match, opencv_refuses):
+    """wirenet refuses them all, naming the argument. cv2 refuses most as well; OpenCV 4.x runs with a
+    negative threshold, length or gap (or an infinite gap) and here finds nothing."""
     args = {"rho": 1.0, "theta": math.pi / 180, "threshold": 5} | kwargs
     image = torch.zeros(1, 8, 8, dtype=torch.uint8)
     with pytest.raises(ValueError, match=match):
         cv.HoughLinesP(image, **args)
-    if "threshold" not in kwargs or not isinstance(kwargs["threshold"], float):
-        with pytest.raises(cv2.error):  # cv2 refuses them as well
-            cv2.HoughLinesP(image[0].numpy(), **{k: v for k, v in args.items()})
+    if opencv_refuses == "not checked":  # whether cv2's binding takes a float threshold varies by version
+        return
+    if opencv_refuses == "always" or int(cv2.__version__.split(".")[0]) >= 5:
+        with pytest.raises(cv2.error):
+            cv2.HoughLinesP(image[0].numpy(), **args)
+    else:
+        assert cv2.HoughLinesP(image[0].numpy(), **args) is None
 
 
 def test_hough_lines_p_bad_images():

@@ -136,20 +136,25 @@ def test_sharpen_amount_one_is_the_papers_kernel():
         assert np.array_equal(got, _reference_opencv_filter2d(images, kernel)), amount
 
 
-def test_float32_fma_body_and_unfused_tail_like_opencv():
-    """cv2 rounds ``0.5 * 1 + w * 205`` once (FMA) in its SIMD body and twice in the last W % 4
-    columns. With ``w * 205 = 2**-25 + 2**-55`` the exact sum lies just above the float32 midpoint
-    0.5 + 2**-25: one rounding gives 0.5 + 2**-24 (then 1), two roundings give 0.5 (then 0), and
-    a plain float64 sum (which drops the 2**-55) would give 0 everywhere."""
+@pytest.mark.parametrize("tail_fused", [False, True], ids=["opencv-4.13-on", "opencv-4.10-4.12"])
+def test_float32_fma_body_and_unfused_tail_like_opencv(monkeypatch, tail_fused):
+    """cv2 rounds ``0.5 * 1 + w * 205`` once (FMA) in its SIMD body and, from 4.13 on, twice in the
+    last W % 4 columns (the 4.10-4.12 wheels fuse those too). With ``w * 205 = 2**-25 + 2**-55`` the
+    exact sum lies just above the float32 midpoint 0.5 + 2**-25: one rounding gives 0.5 + 2**-24
+    (then 1), two roundings give 0.5 (then 0), and a plain float64 sum (which drops the 2**-55)
+    would give 0 everywhere. Both rules are run; the installed cv2's is compared with cv2."""
+    monkeypatch.setattr(filter2d_module, "filter2d_tail_is_fused", lambda: tail_fused)
     weight = np.float32(10475530 * 2.0**-56)
     assert float(weight) * 205 == 2.0**-25 + 2.0**-55
     kernel = np.array([[0.5, weight]], np.float32)
     for width in range(1, 10):
         images = np.array([[1, 205] * 5], np.uint8)[None, :, :width]
-        _assert_matches_opencv(images, kernel, anchor=(0, 0))
+        if tail_fused == (tuple(int(p) for p in cv2.__version__.split(".")[:2]) < (4, 13)):
+            _assert_matches_opencv(images, kernel, anchor=(0, 0))
         got = filter2d(torch.from_numpy(images).unsqueeze(1), torch.from_numpy(kernel), anchor=(0, 0))
-        tail = width - width % 4
-        assert (got[0, 0, 0, 0:tail:2] == 1).all() and (got[0, 0, 0, tail::2] == 0).all()
+        # (one column alone is its own right neighbour: 0.5 + w, which rounds to 0 either way)
+        fused = width if tail_fused and width > 1 else width - width % 4
+        assert (got[0, 0, 0, 0:fused:2] == 1).all() and (got[0, 0, 0, fused::2] == 0).all()
 
 
 def test_batch_invariance():

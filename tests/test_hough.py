@@ -12,9 +12,16 @@ from wirenet.ops.hough import HoughAccumulator, hough_accumulator, hough_grid, h
 from budget import examples
 
 
+_OPENCV_HAS_EDGEVAL = "use_edgeval" in (cv2.HoughLinesWithAccumulator.__doc__ or "")
+
+
 def _reference_opencv_hough_lines(edges_u8, rho, theta, threshold, min_theta, max_theta, use_edgeval=False):
-    lines = cv2.HoughLinesWithAccumulator(edges_u8, rho, theta, threshold, min_theta=min_theta,
-                                          max_theta=max_theta, use_edgeval=use_edgeval)
+    options = {"min_theta": min_theta, "max_theta": max_theta}
+    if use_edgeval:
+        if not _OPENCV_HAS_EDGEVAL:
+            pytest.skip(f"OpenCV {cv2.__version__} has no use_edgeval to compare with (4.13 and 5.1 have)")
+        options["use_edgeval"] = True
+    lines = cv2.HoughLinesWithAccumulator(edges_u8, rho, theta, threshold, **options)
     return np.zeros((0, 3), np.float32) if lines is None else lines.reshape(-1, 3)  # (N,1,3) in 4.x, (N,3) in 5.x
 
 
@@ -36,7 +43,8 @@ def _assert_lines_equal(edges_u8, rho, theta, threshold, min_theta=0.0, max_thet
        rho=st.sampled_from([0.5, 1.0, 1.5, 2.0, 3.7]),
        theta=st.sampled_from([math.pi / 180, math.pi / 90, 0.013, math.pi / 7, 0.5]),
        threshold=st.integers(0, 12), min_theta=st.sampled_from([0.0, 0.1, 0.5]),
-       max_theta=st.sampled_from([math.pi, 2.0, 1.0, math.pi - 0.01]), use_edgeval=st.booleans())
+       max_theta=st.sampled_from([math.pi, 2.0, 1.0, math.pi - 0.01]),
+       use_edgeval=st.booleans() if _OPENCV_HAS_EDGEVAL else st.just(False))
 def test_parity_random_edges(h, w, density, seed, rho, theta, threshold, min_theta, max_theta, use_edgeval):
     rng = np.random.default_rng(seed)
     edges = (rng.random((h, w)) < density).astype(np.uint8)

@@ -170,10 +170,12 @@ def test_undistort_scalar_tail_keeps_thin_prism_terms_finite():
     # r2 * r2 overflows. OpenCV's scalar tail (all of a 2-px row) evaluates s2 * r2 * r2 from the
     # left, 0 * r2 * r2 = 0, and its rational model divides to a finite 0: the source is (cx, cy).
     # The vector loop's s2 * (r2 * r2) would be NaN instead.
+    # (OpenCV 4.10's getOptimalNewCameraMatrix gives another, singular matrix here, so the one of
+    # 4.13 and 5.1 is written out.)
     cam = CameraModel(fx=3.0, fy=3.0, cx=0.0, cy=2.0, k1=-1.0, k6=-0.5)
     images = np.array([[[95, 130], [194, 217]]], np.uint8)
-    new_k, _ = cv2.getOptimalNewCameraMatrix(cam.K, cam.dist_coeffs, (2, 2), 1.0)
-    assert new_k[1, 1] < 1e-80
+    new_k = np.array([[5.386532383478929e-23, 0.0, -0.0], [0.0, 4.420609110847686e-87, 0.9999999999999999],
+                      [0.0, 0.0, 1.0]])
     _assert_matches_opencv(images, cam, new_k)
 
 
@@ -220,6 +222,17 @@ def test_undistort_non_finite_positions(new_fx, k):
     images = np.random.default_rng(2).integers(1, 256, (1, height, width), dtype=np.uint8)
     assert (_reference_opencv_undistort(images, cam, new_k) > 0).any()
     _assert_matches_opencv(images, cam, new_k)
+
+
+@pytest.mark.parametrize("int_min", [False, True], ids=["opencv-5-saturates", "opencv-4-int-min"])
+def test_fixed_point_positions_beyond_int32_follow_the_installed_opencv(monkeypatch, int_min):
+    """OpenCV 5 saturates a quantised position beyond int32 (NaN to INT32_MAX); 4.x makes all of them
+    INT32_MIN. Both rules are run; the whole op is compared with the installed cv2 above."""
+    monkeypatch.setattr(undistort_module, "overflow_gives_int_min", lambda: int_min)
+    positions = torch.tensor([math.nan, 1e8, -1e8, 2**31 / 32, 5.0, -0.015625], dtype=torch.float64)
+    lo, hi = -(2**31), 2**31 - 1
+    expected = [lo, lo, lo, lo, 160, 0] if int_min else [hi, hi, lo, hi, 160, 0]
+    assert undistort_module._quantize(positions).tolist() == expected
 
 
 def test_undistort_batch_invariance():
@@ -523,14 +536,23 @@ def test_undistort_points_opencv_method_matches_cv2(name):
     assert np.abs(got - _reference_opencv_undistort_points(pts, cam, None)).max() <= 1e-12
 
 
+def _reference_opencv_undistort_points_iter(points: np.ndarray, camera: CameraModel, iterations: int) -> np.ndarray:
+    """cv2's fixed-point undistortion with ``iterations`` steps, in pixels of ``camera.K``: OpenCV 5 takes
+    the criteria in ``undistortPoints``, 4.x in ``undistortPointsIter``."""
+    criteria = (cv2.TERM_CRITERIA_COUNT, iterations, 0.01)
+    src = points[:, None, :]
+    if hasattr(cv2, "undistortPointsIter"):
+        return cv2.undistortPointsIter(src, camera.K, camera.dist_coeffs, None, camera.K, criteria)[:, 0]
+    return cv2.undistortPoints(src, camera.K, camera.dist_coeffs, P=camera.K, criteria=criteria)[:, 0]
+
+
 @settings(max_examples=examples(25), deadline=None)
 @given(camera=_cameras(), seed=st.integers(0, 2**32 - 1), iterations=st.integers(1, 12))
 def test_undistort_points_opencv_method_random_cameras(camera, seed, iterations):
     cam, width, height = camera
     rng = np.random.default_rng(seed)
     pts = np.c_[rng.uniform(-0.2, 1.2, 50) * width, rng.uniform(-0.2, 1.2, 50) * height]
-    expected = cv2.undistortPoints(pts[:, None, :], cam.K, cam.dist_coeffs, P=cam.K,
-                                   criteria=(cv2.TERM_CRITERIA_COUNT, iterations, 0.01))[:, 0]
+    expected = _reference_opencv_undistort_points_iter(pts, cam, iterations)
     got = undistort_points(torch.from_numpy(pts), cam, method="opencv", iterations=iterations).numpy()
     np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12, equal_nan=True)  # NaN where cv2 has NaN
 

@@ -144,7 +144,7 @@ def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
         >>> _ = cv2.line(edges[1], (0, 39), (59, 10), 255)
         >>> [s.tolist() for s in HoughLinesP(torch.from_numpy(edges), 1, np.pi / 180, 10, minLineLength=10)]
         [[], [[2, 38, 43, 18], [10, 33, 10, 5], [40, 18, 40, 0]]]
-        >>> cv2.HoughLinesP(edges[1], 1, np.pi / 180, 10, minLineLength=10).tolist()
+        >>> cv2.HoughLinesP(edges[1], 1, np.pi / 180, 10, minLineLength=10).reshape(-1, 4).tolist()  # 4.x: (N, 1, 4)
         [[2, 38, 43, 18], [10, 33, 10, 5], [40, 18, 40, 0]]
     """
     rho = _positive(rho, "rho")

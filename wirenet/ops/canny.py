@@ -21,6 +21,7 @@ from torch import nn
 
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
 from wirenet.ops._native import native_available, native_module
+from wirenet.ops._opencv_version import INT32_MAX, overflow_gives_int_min
 from wirenet.ops._sparse import flat_nonzero
 from wirenet.ops.filter2d import taps_operand
 
@@ -740,17 +741,25 @@ def _thresholds(low, high, batch: int, device) -> tuple[torch.Tensor, torch.Tens
 
 def _integer_thresholds(lo: torch.Tensor, hi: torch.Tensor, ksize: int, l2: bool):
     """OpenCV's rule: swap so low <= high, divide by 16 for ksize 7, for L2 clip at 32767 and
-    square positive ones, then floor. Clamped to [-1, 2**31 - 1] (m >= 0, so every threshold
-    below 0 acts as -1), as int32."""
+    square positive ones, then floor (``cvFloor``) to int32, as int32 ``(B, 1, 1, 1)``."""
     lo, hi = torch.minimum(lo, hi), torch.maximum(lo, hi)
     if ksize == 7:
         lo, hi = lo / 16.0, hi / 16.0
     if l2:
         lo, hi = lo.clamp(max=32767.0), hi.clamp(max=32767.0)
         lo, hi = torch.where(lo > 0, lo * lo, lo), torch.where(hi > 0, hi * hi, hi)
-    top = float(2**31 - 1)
-    lo, hi = lo.floor().clamp(-1.0, top), hi.floor().clamp(-1.0, top)
-    return lo.to(torch.int32).view(-1, 1, 1, 1), hi.to(torch.int32).view(-1, 1, 1, 1)
+    return _floor_to_int32(lo).view(-1, 1, 1, 1), _floor_to_int32(hi).view(-1, 1, 1, 1)
+
+
+def _floor_to_int32(t: torch.Tensor) -> torch.Tensor:
+    """``cvFloor`` as the magnitude comparisons see it. Every value below 0 acts as -1 (``m >= 0``),
+    so the result is clamped to ``[-1, 2**31 - 1]``; a floor beyond int32 saturates in OpenCV 5
+    and is ``INT_MIN`` in 4.x (:mod:`wirenet.ops._opencv_version`), which acts as -1 here too."""
+    t = t.floor()
+    beyond = t > INT32_MAX
+    if bool(beyond.any()) and overflow_gives_int_min():
+        t = torch.where(beyond, torch.full_like(t, -1.0), t)
+    return t.clamp(-1.0, float(INT32_MAX)).to(torch.int32)
 
 
 def _canny_exact(image, lo, hi, ksize, l2, use_compile, dtype):
@@ -933,10 +942,13 @@ def canny(
         in exact mode, ``255 * probability`` in soft mode.
 
     Notes:
-        OpenCV's rule, verified against the installed cv2 (5.1): thresholds swapped if
+        OpenCV's rule, verified against the installed cv2 (4.10, 4.13 and 5.1): thresholds swapped if
         ``low > high``; for ``aperture_size=7`` both are divided by 16 and the 7x7 Sobel is
         scaled by 1/16 with rounding half to even into int16; for L2 they are clipped at 32767
         and squared (when positive); then floored, and a pixel counts when ``m > floor(t)``.
+        A floor beyond int32 (a threshold of ``2**31`` or more) keeps no edge with OpenCV 5,
+        which saturates it, and every candidate with OpenCV 4.x, which makes it ``INT_MIN``;
+        the op follows the installed cv2 (:mod:`wirenet.ops._opencv_version`).
         Sobel is int16 with BORDER_REPLICATE; NMS and hysteresis as in
         :func:`non_max_suppression` and :func:`hysteresis` (8-connected; ``method="auto"``).
 

@@ -14,6 +14,7 @@ from torch import nn
 
 from wirenet import paper
 from wirenet.ops._checks import check_8bit_values, check_image_batch, output_dtype
+from wirenet.ops._opencv_version import filter2d_tail_is_fused
 
 __all__ = ["filter2d", "sharpen", "emboss", "Filter2D", "Sharpen", "Emboss", "LAPLACIAN_4"]
 
@@ -73,7 +74,9 @@ def filter2d(
         cv2 converts the kernel to float32 and accumulates ``s += k * x`` over the non-zero taps
         in row-major order in float32, then rounds half to even and saturates to ``[0, 255]``.
         Its SIMD body fuses each step into one rounding (FMA); the last ``W % 4`` columns of every
-        row go through scalar code that rounds product and sum separately. Both are reproduced:
+        row go through scalar code that rounds product and sum separately (from OpenCV 4.13 on;
+        the 4.10-4.12 wheels fuse those too, and the op follows the installed cv2,
+        :mod:`wirenet.ops._opencv_version`). Both are reproduced:
 
         * when every tap is a multiple of ``2**-m`` and ``255 * sum|kernel| * 2**m < 2**24``
           (integer kernels such as the paper's sharpen and emboss, binomial kernels, ...), every
@@ -354,7 +357,8 @@ def _correlate_opencv_8u(image: torch.Tensor, kernel: torch.Tensor, pads: tuple[
         acc = shifted_sum(x, taps, height, width)
     else:
         x = pad_reflect101(image.to(torch.float64), top, bottom, left, right)
-        split = width - width % 4  # cv2's scalar tail: the last W % 4 columns of each row
+        # cv2's scalar tail, the last W % 4 columns of each row, rounds twice (fused before 4.13)
+        split = width if filter2d_tail_is_fused() else width - width % 4
         acc = torch.empty(image.shape, dtype=torch.float64, device=image.device)
         if split:
             acc[..., :split] = _chain_float32_fused(x[..., : split + left + right], taps, height, split)

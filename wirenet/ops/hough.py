@@ -20,6 +20,8 @@ Notes:
     - Peaks: ``votes > threshold``, ``> left``, ``>= right`` along ρ, ``> previous``,
       ``>= next`` along θ (the zero border around the accumulator included), sorted by votes
       descending and then by position (θ row major, ρ minor), ascending.
+    - Bin ``r`` is reported as ``(r - (numrho - 1) // 2) * rho`` from OpenCV 4.13 on and as
+      ``(r - (numrho - 1) * 0.5) * rho`` before; :meth:`HoughGrid.rho_of_bin` follows the installed cv2.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import torch
 from torch import nn
 
 from wirenet.ops._checks import check_image_batch
+from wirenet.ops._opencv_version import hough_reports_half_bins
 from wirenet.ops.filter2d import CompiledKernel, use_compiled
 
 __all__ = ["HoughGrid", "hough_grid", "hough_accumulator", "hough_peaks", "hough_lines", "HoughAccumulator"]
@@ -54,7 +57,11 @@ class HoughGrid(NamedTuple):
         return (self.num_rho - 1) // 2
 
     def rho_of_bin(self, index: torch.Tensor) -> torch.Tensor:
-        """ρ in pixels of bin ``index`` (OpenCV >= 4.13 reports ``(r - (numrho - 1) // 2) * rho``)."""
+        """ρ in pixels of bin ``index``, float32, as the installed OpenCV reports it: ``(r - (numrho - 1) // 2)
+        * rho`` from 4.13 on, ``(r - (numrho - 1) * 0.5) * rho`` before (half a step apart where ``numrho``
+        is even; :mod:`wirenet.ops._opencv_version`)."""
+        if self.num_rho % 2 == 0 and hough_reports_half_bins():
+            return (index.to(torch.float32) - (self.num_rho - 1) * 0.5) * self.rho
         return ((index - self.rho_offset).to(torch.float32) * self.rho)
 
 

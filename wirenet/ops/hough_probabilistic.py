@@ -27,7 +27,8 @@ Example:
     >>> _ = cv2.line(edges, (20, 50), (75, 10), 255)
     >>> ours = hough_lines_probabilistic(torch.from_numpy(edges)[None, None], threshold=20,
     ...                                  min_line_length=15, max_line_gap=2)[0]
-    >>> ours.tolist() == cv2.HoughLinesP(edges, 1, np.pi / 180, 20, minLineLength=15, maxLineGap=2).tolist()
+    >>> theirs = cv2.HoughLinesP(edges, 1, np.pi / 180, 20, minLineLength=15, maxLineGap=2)
+    >>> ours.tolist() == theirs.reshape(-1, 4).tolist()  # OpenCV 4.x returns (N, 1, 4), 5 (N, 4)
     True
 """
 

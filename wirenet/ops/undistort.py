@@ -8,9 +8,10 @@ bit for bit on 8-bit input. OpenCV computes, per output pixel ``(u, v)``:
    shifted per stripe, the inverse of ``K_new`` by adjugate and determinant, the per-row coordinate advanced
    by repeated addition in blocks of 8 columns, fused multiply-adds (one rounding) in the vector loop and, by
    compiler contraction, in the scalar tail of each row;
-2. quantisation to 1/32 pixel, ``round(32 * position)`` half to even and saturated to int32 (NaN becomes
-   ``INT32_MAX``), split into a 16-bit pixel part and a 5+5-bit fraction (vector columns saturate to int16,
-   the scalar tail wraps around);
+2. quantisation to 1/32 pixel, ``round(32 * position)`` half to even, split into a 16-bit pixel part and a
+   5+5-bit fraction (vector columns saturate to int16, the scalar tail wraps around). A position beyond
+   int32 saturates (NaN becomes ``INT32_MAX``) with OpenCV 5 and becomes ``INT32_MIN`` with OpenCV 4.x;
+   the op follows the installed cv2 (:mod:`wirenet.ops._opencv_version`);
 3. bilinear interpolation with integer weights on a ``2**15`` scale, ``(sum + 2**14) >> 15``, taps outside
    the image counting as 0 (``BORDER_CONSTANT``), a pixel whose four taps all lie outside being 0.
 
@@ -39,6 +40,7 @@ from torch import nn
 from wirenet.camera import CameraError, CameraModel
 from wirenet.ops._checks import check_8bit_values, check_image_batch
 from wirenet.ops._native import native_available, native_module
+from wirenet.ops._opencv_version import INT32_MAX, overflow_gives_int_min
 
 __all__ = [
     "undistort_maps",
@@ -295,10 +297,16 @@ def _distance_to_half(t: torch.Tensor) -> torch.Tensor:
 
 
 def _quantize(position: torch.Tensor) -> torch.Tensor:
-    """``saturate_cast<int>(32 * position)`` as int64: half to even, saturated to int32, NaN to ``INT32_MAX``."""
+    """``cvRound(32 * position)`` as int64: half to even; beyond int32 and NaN as the installed OpenCV
+    converts them (saturated, NaN to ``INT32_MAX``, in OpenCV 5; all ``INT32_MIN`` in 4.x)."""
     scaled = torch.round(position.double() * _INTER_TAB_SIZE)
-    scaled = torch.where(torch.isnan(scaled), torch.full_like(scaled, 2**31 - 1), scaled)
-    return scaled.clamp(_INT32_MIN, 2**31 - 1).to(torch.int64)
+    beyond = torch.isnan(scaled) | (scaled > INT32_MAX) | (scaled < _INT32_MIN)
+    if bool(beyond.any()):
+        if overflow_gives_int_min():  # OpenCV 4.x: every one of them INT32_MIN
+            scaled = torch.where(beyond, torch.full_like(scaled, _INT32_MIN), scaled)
+        else:  # OpenCV 5 saturates (the clamp below), NaN to INT32_MAX
+            scaled = torch.where(torch.isnan(scaled), torch.full_like(scaled, INT32_MAX), scaled)
+    return scaled.clamp(_INT32_MIN, INT32_MAX).to(torch.int64)
 
 
 def _to_int16(value: torch.Tensor, wrap: torch.Tensor | None) -> torch.Tensor:
