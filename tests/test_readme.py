@@ -56,6 +56,15 @@ def test_ci_runs_the_readme_test_command():
     assert test_command.strip() in (ROOT / ".ci" / "run").read_text()
 
 
+def test_ci_runs_the_suite_with_the_oldest_opencv_the_package_admits():
+    blocks = re.findall(r"```bash\n(.*?)```", README.read_text(), flags=re.S)
+    command = next(line for block in blocks for line in block.splitlines() if "opencv-python-headless==" in line)
+    assert "pytest" in command and command.strip() in (ROOT / ".ci" / "run").read_text()
+    pinned = re.search(r"opencv-python-headless==(\d+)\.(\d+)\.", command).groups()
+    floor = re.search(r'"opencv-python-headless>=(\d+)\.(\d+)"', (ROOT / "pyproject.toml").read_text()).groups()
+    assert pinned == floor
+
+
 def test_code_points_only_at_headings_that_exist():
     """Docstrings and comments cite docs pages as ``(docs/page.md, "Heading")``; each heading must be there."""
     cited = []
