@@ -127,15 +127,16 @@ def HoughLinesP(image: torch.Tensor, rho: float, theta: float, threshold: int,
         image's device; ``(0, 4)`` where cv2 returns ``None``.
 
     Raises:
-        ValueError: a bad image or a parameter out of range, named in the message.
+        ValueError: a bad image or a parameter out of range, named in the message (OpenCV 5
+            refuses a negative threshold, length or gap as well; 4.x runs with them).
 
     Notes:
-        Measured against the installed cv2 (5.1) by ``tests/test_hough_probabilistic.py`` and
-        ``tests/test_cv.py``: identical arrays, rows in order, on every hypothesis-drawn batch of
-        random and drawn-line maps (70 per default run, 1,400 in two deep runs; 1-90 px sides,
-        ``rho`` 0.5-2, ``theta`` 0.003-0.035, ``threshold`` 0-30, ``minLineLength`` 0-30,
-        ``maxLineGap`` 0-6), on five photographs' Canny edges and on the twin's edge maps of all
-        four methods, at 800 x 600 and at 4000 x 3000.
+        Measured against the installed cv2 (5.1; the suite passes with 4.10-4.13 too) by
+        ``tests/test_hough_probabilistic.py`` and ``tests/test_cv.py``: identical arrays, rows in
+        order, on every hypothesis-drawn batch of random and drawn-line maps (70 per default run,
+        1,400 in two deep runs; 1-90 px sides, ``rho`` 0.5-2, ``theta`` 0.003-0.035, ``threshold``
+        0-30, ``minLineLength`` 0-30, ``maxLineGap`` 0-6), on five photographs' Canny edges and on
+        the twin's edge maps of all four methods, at 800 x 600 and at 4000 x 3000.
 
     Example:
         >>> import cv2, numpy as np, torch
