@@ -602,7 +602,25 @@ def test_get_optimal_new_camera_matrix_matches_cv2(name, alpha, center, new_size
                                                              new_size or cam.size, center)
     got_k, got_roi = get_optimal_new_camera_matrix(cam, alpha, new_size=new_size, center_principal_point=center)
     assert got_k.dtype == np.float64 and got_k.shape == (3, 3)
-    assert np.abs(got_k - expected_k).max() <= 1e-6 * np.abs(expected_k).max()
+    np.testing.assert_array_equal(got_k, expected_k)
+    assert tuple(got_roi) == tuple(expected_roi)
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.5, 1.0])
+def test_get_optimal_new_camera_matrix_of_a_folding_distortion(alpha):
+    """A distortion that folds the frame: interior grid points undistort up to 1e165 px away. OpenCV
+    bounds the outer rectangle by the grid's border points from 4.12 on and by all of its points
+    before; wirenet follows the installed cv2. Before 4.12 the matrix for ``alpha = 1`` has a
+    determinant that underflows to 0, which cv2 inverts anyway and wirenet refuses."""
+    cam = CameraModel(fx=3.0, fy=3.0, cx=0.0, cy=2.0, k1=-1.0, k6=-0.5, width=2, height=2)
+    expected_k, expected_roi = cv2.getOptimalNewCameraMatrix(cam.K, cam.dist_coeffs, (2, 2), alpha)
+    if alpha == 1.0 and tuple(int(p) for p in cv2.__version__.split(".")[:2]) < (4, 12):
+        assert expected_k[0, 0] * expected_k[1, 1] == 0
+        with pytest.raises(ValueError, match="singular"):
+            get_optimal_new_camera_matrix(cam, alpha)
+        return
+    got_k, got_roi = get_optimal_new_camera_matrix(cam, alpha)
+    np.testing.assert_array_equal(got_k, expected_k)
     assert tuple(got_roi) == tuple(expected_roi)
 
 

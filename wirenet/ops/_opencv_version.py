@@ -16,11 +16,10 @@ difference matters, never on the common path:
 - **The ρ that HoughLines reports.** Before 4.13, bin ``r`` is reported as
   ``(r - (numrho - 1) * 0.5) * rho``; from 4.13 as ``(r - (numrho - 1) // 2) * rho``, the ρ it
   voted for. They differ by half a step where ``numrho`` is even.
-
-Not followed: ``getOptimalNewCameraMatrix`` with ``alpha > 0`` gives another outer rectangle in
-4.10 and 4.11 for a distortion that folds the frame back on itself (a 2 x 2 image with
-``k1 = -1, k6 = -0.5``, ``alpha = 1``: ``fy`` 0.46 there, 0.97 from 4.12 on and here); the Table II
-cameras give the same matrix in every version.
+- **getOptimalNewCameraMatrix's outer rectangle** (what ``alpha > 0`` keeps) is bounded by the 32
+  border points of its 9 x 9 grid from 4.12 on, by all 81 points before. They differ only where
+  the distortion folds the frame back on itself (a 2 x 2 image with ``k1 = -1, k6 = -0.5``:
+  ``fx`` 5e-23 from 4.12 on, 5e-165 before); the Table II cameras give the same matrix in every version.
 """
 
 from __future__ import annotations
@@ -55,3 +54,8 @@ def hough_reports_half_bins() -> bool:
 def filter2d_tail_is_fused() -> bool:
     """True where filter2D's last ``W % 4`` columns fuse their multiply-adds as the body does (before 4.13)."""
     return installed_opencv() < (4, 13)
+
+
+def outer_rectangle_from_border() -> bool:
+    """True where getOptimalNewCameraMatrix bounds its outer rectangle by the grid's border points (4.12 on)."""
+    return installed_opencv() >= (4, 12)

@@ -40,7 +40,7 @@ from torch import nn
 from wirenet.camera import CameraError, CameraModel
 from wirenet.ops._checks import check_8bit_values, check_image_batch
 from wirenet.ops._native import native_available, native_module
-from wirenet.ops._opencv_version import INT32_MAX, overflow_gives_int_min
+from wirenet.ops._opencv_version import INT32_MAX, outer_rectangle_from_border, overflow_gives_int_min
 
 __all__ = [
     "undistort_maps",
@@ -890,8 +890,10 @@ def _undistort_rectangles(camera: CameraModel, size: tuple[int, int], matrix: tu
     """OpenCV's ``getUndistortRectangles``: inner and outer rectangle ``(x, y, w, h)`` of the undistorted image.
 
     A 9 x 9 grid of points spanning the image goes through ``cv2.undistortPoints`` (5 fixed-point steps)
-    into ``matrix``'s pixels (normalised coordinates when ``None``). (Newer OpenCV sources use only the
-    28 non-corner border points; OpenCV 4.x and 5.1 use the full grid, as here.)
+    into ``matrix``'s pixels (normalised coordinates when ``None``). The inner rectangle is bounded by
+    the innermost point of each border side; the outer one by the extremes of the 32 border points
+    from OpenCV 4.12 on, of all 81 points before (:mod:`wirenet.ops._opencv_version`). The two differ
+    only where the distortion folds the frame, so that an interior point lands beyond the border's.
     """
     n = 9
     width, height = size
@@ -903,8 +905,10 @@ def _undistort_rectangles(camera: CameraModel, size: tuple[int, int], matrix: tu
     big = float(np.finfo(np.float32).max)
     ix0, ix1, iy0, iy1 = -big, big, -big, big
     ox0, ox1, oy0, oy1 = big, -big, big, -big
+    border_only = outer_rectangle_from_border()
     for (gx, gy), (px, py) in zip(grid, out):
-        ox0, ox1, oy0, oy1 = min(ox0, px), max(ox1, px), min(oy0, py), max(oy1, py)
+        if not border_only or gx in (0, n - 1) or gy in (0, n - 1):
+            ox0, ox1, oy0, oy1 = min(ox0, px), max(ox1, px), min(oy0, py), max(oy1, py)
         if gx == 0:
             ix0 = max(ix0, px)
         if gx == n - 1:
