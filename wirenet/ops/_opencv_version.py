@@ -20,6 +20,10 @@ difference matters, never on the common path:
   border points of its 9 x 9 grid from 4.12 on, by all 81 points before. They differ only where
   the distortion folds the frame back on itself (a 2 x 2 image with ``k1 = -1, k6 = -0.5``:
   ``fx`` 5e-23 from 4.12 on, 5e-165 before); the Table II cameras give the same matrix in every version.
+
+Not followed: before 4.12, ``undistortPoints`` gives NaN where 4.12 on give ``+-inf`` for a point
+whose fixed-point iteration overflows (found for a 1-px-wide image with ``k5 = k6 = 0.5``), which
+then reaches ``getOptimalNewCameraMatrix``; wirenet computes what 4.12 on compute.
 """
 
 from __future__ import annotations

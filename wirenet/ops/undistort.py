@@ -900,8 +900,10 @@ def _undistort_rectangles(camera: CameraModel, size: tuple[int, int], matrix: tu
     step_x, step_y = (width - 1) / (n - 1), (height - 1) / (n - 1)
     grid = [(gx, gy) for gy in range(n) for gx in range(n)]
     pts = torch.tensor([(gx * step_x, gy * step_y) for gx, gy in grid], dtype=torch.float64)
-    out = undistort_points(pts, camera, new_camera_matrix=None if matrix is None else np.reshape(matrix, (3, 3)),
-                           method="opencv", iterations=5, normalized=matrix is None).tolist()
+    out = undistort_points(pts, camera, method="opencv", iterations=5, normalized=True)
+    if matrix is not None:  # applied forward, as cv2 does: a singular (or NaN) matrix is no error here
+        out = torch.stack(_apply_matrix([float(v) for v in matrix], out[:, 0], out[:, 1]), -1)
+    out = out.tolist()
     big = float(np.finfo(np.float32).max)
     ix0, ix1, iy0, iy1 = -big, big, -big, big
     ox0, ox1, oy0, oy1 = big, -big, big, -big
@@ -920,6 +922,11 @@ def _undistort_rectangles(camera: CameraModel, size: tuple[int, int], matrix: tu
     return (ix0, iy0, ix1 - ix0, iy1 - iy0), (ox0, oy0, ox1 - ox0, oy1 - oy0)
 
 
+def _float64_rectangles(camera: CameraModel, size: tuple[int, int], matrix: tuple[Any, ...] | None):
+    """:func:`_undistort_rectangles` in NumPy float64 scalars, which divide by 0 as C++ does."""
+    return tuple(tuple(np.float64(v) for v in rect) for rect in _undistort_rectangles(camera, size, matrix))
+
+
 def _intersect(rect: tuple[int, int, int, int], width: int, height: int) -> tuple[int, int, int, int]:
     """``cv::Rect &= Rect(0, 0, width, height)``: an empty intersection is ``(0, 0, 0, 0)``."""
     x, y, w, h = rect
@@ -929,7 +936,14 @@ def _intersect(rect: tuple[int, int, int, int], width: int, height: int) -> tupl
 
 
 def _to_int(value: float, rounding: Callable[[float], Any]) -> int:
-    return int(rounding(value)) if math.isfinite(value) else _INT32_MIN
+    """``cvRound`` / ``cvCeil`` / ``cvFloor`` into int32: non-finite values give ``INT32_MIN``; finite ones
+    beyond int32 saturate (OpenCV 5) or give ``INT32_MIN`` (4.x; :mod:`wirenet.ops._opencv_version`)."""
+    if not math.isfinite(value):
+        return _INT32_MIN
+    result = int(rounding(value))
+    if _INT32_MIN <= result <= INT32_MAX:
+        return result
+    return _INT32_MIN if overflow_gives_int_min() or result < 0 else INT32_MAX
 
 
 def get_optimal_new_camera_matrix(camera: CameraModel, alpha: float, *, new_size: tuple[int, int] | None = None,
@@ -969,11 +983,19 @@ def get_optimal_new_camera_matrix(camera: CameraModel, alpha: float, *, new_size
     alpha = float(alpha)
     size = camera.size
     out_w, out_h = size if new_size is None else _check_size(new_size, camera)
-    m = [float(v) for v in camera.K.ravel()]
+    with np.errstate(all="ignore"):  # a 1-px side divides by 0, extreme cameras overflow: inf and NaN, as in C++
+        m, roi = _optimal_matrix(camera, alpha, size, out_w, out_h, center_principal_point)
+    return np.array(m, dtype=np.float64).reshape(3, 3), _intersect(roi, out_w, out_h)
+
+
+def _optimal_matrix(camera: CameraModel, alpha: float, size: tuple[int, int], out_w: int, out_h: int,
+                    center_principal_point: bool) -> tuple[list[Any], tuple[int, int, int, int]]:
+    """:func:`get_optimal_new_camera_matrix`'s arithmetic, in NumPy float64 scalars (IEEE division)."""
+    m = [np.float64(v) for v in camera.K.ravel()]
     if center_principal_point:
         cx0, cy0 = m[2], m[5]
         cx, cy = (out_w - 1) * 0.5, (out_h - 1) * 0.5
-        inner, outer = _undistort_rectangles(camera, size, tuple(m))
+        inner, outer = _float64_rectangles(camera, size, tuple(m))
         s0 = max(max(max(cx / (cx0 - inner[0]), cy / (cy0 - inner[1])), cx / (inner[0] + inner[2] - cx0)),
                  cy / (inner[1] + inner[3] - cy0))
         s1 = min(min(min(cx / (cx0 - outer[0]), cy / (cy0 - outer[1])), cx / (outer[0] + outer[2] - cx0)),
@@ -986,7 +1008,7 @@ def get_optimal_new_camera_matrix(camera: CameraModel, alpha: float, *, new_size
         roi = (_to_int(rx, math.ceil), _to_int(ry, math.ceil), _to_int(inner[2] * s, math.floor),
                _to_int(inner[3] * s, math.floor))
     else:
-        inner, outer = _undistort_rectangles(camera, size, None)
+        inner, outer = _float64_rectangles(camera, size, None)
         fx0, fy0 = (out_w - 1) / inner[2], (out_h - 1) / inner[3]
         cx0, cy0 = -fx0 * inner[0], -fy0 * inner[1]
         fx1, fy1 = (out_w - 1) / outer[2], (out_h - 1) / outer[3]
@@ -997,4 +1019,4 @@ def get_optimal_new_camera_matrix(camera: CameraModel, alpha: float, *, new_size
         m[5] = cy0 * (1 - alpha) + cy1 * alpha
         inner, _ = _undistort_rectangles(camera, size, tuple(m))
         roi = tuple(_to_int(v, round) for v in inner)
-    return np.array(m, dtype=np.float64).reshape(3, 3), _intersect(roi, out_w, out_h)
+    return m, roi
