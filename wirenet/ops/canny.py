@@ -942,7 +942,7 @@ def canny(
         in exact mode, ``255 * probability`` in soft mode.
 
     Notes:
-        OpenCV's rule, verified against the installed cv2 (4.10, 4.13 and 5.1): thresholds swapped if
+        OpenCV's rule, verified against the installed cv2 (4.10-4.13, 5.1): thresholds swapped if
         ``low > high``; for ``aperture_size=7`` both are divided by 16 and the 7x7 Sobel is
         scaled by 1/16 with rounding half to even into int16; for L2 they are clipped at 32767
         and squared (when positive); then floored, and a pixel counts when ``m > floor(t)``.

@@ -40,7 +40,7 @@ from torch import nn
 from wirenet.camera import CameraError, CameraModel
 from wirenet.ops._checks import check_8bit_values, check_image_batch
 from wirenet.ops._native import native_available, native_module
-from wirenet.ops._opencv_version import INT32_MAX, outer_rectangle_from_border, overflow_gives_int_min
+from wirenet.ops._opencv_version import INT32_MAX, INT32_MIN, outer_rectangle_from_border, overflow_gives_int_min
 
 __all__ = [
     "undistort_maps",
@@ -58,7 +58,6 @@ _INTER_BITS = 5  # OpenCV's INTER_BITS: positions are quantised to 1/32 pixel
 _INTER_TAB_SIZE = 1 << _INTER_BITS
 _VECTOR_COLUMNS = 8  # columns per iteration of OpenCV's AVX2 map loop (two vectors of four float64)
 _STRIPE_PIXELS = 4096  # cv2.undistort computes its map for 4096 // width rows at a time
-_INT32_MIN = -(2**31)
 _TIE_MARGIN = 1e-9  # relative distance to a 1/32-px rounding tie below which a position is re-evaluated exactly
 _SPLITTER = 134217729.0  # 2**27 + 1: Veltkamp splitting of a float64 into two 26-bit halves
 # Map rows are computed in chunks of about this many pixels (bounds the float64 temporaries).
@@ -300,13 +299,13 @@ def _quantize(position: torch.Tensor) -> torch.Tensor:
     """``cvRound(32 * position)`` as int64: half to even; beyond int32 and NaN as the installed OpenCV
     converts them (saturated, NaN to ``INT32_MAX``, in OpenCV 5; all ``INT32_MIN`` in 4.x)."""
     scaled = torch.round(position.double() * _INTER_TAB_SIZE)
-    beyond = torch.isnan(scaled) | (scaled > INT32_MAX) | (scaled < _INT32_MIN)
+    beyond = torch.isnan(scaled) | (scaled > INT32_MAX) | (scaled < INT32_MIN)
     if bool(beyond.any()):
         if overflow_gives_int_min():  # OpenCV 4.x: every one of them INT32_MIN
-            scaled = torch.where(beyond, torch.full_like(scaled, _INT32_MIN), scaled)
+            scaled = torch.where(beyond, torch.full_like(scaled, INT32_MIN), scaled)
         else:  # OpenCV 5 saturates (the clamp below), NaN to INT32_MAX
             scaled = torch.where(torch.isnan(scaled), torch.full_like(scaled, INT32_MAX), scaled)
-    return scaled.clamp(_INT32_MIN, INT32_MAX).to(torch.int64)
+    return scaled.clamp(INT32_MIN, INT32_MAX).to(torch.int64)
 
 
 def _to_int16(value: torch.Tensor, wrap: torch.Tensor | None) -> torch.Tensor:
@@ -939,11 +938,11 @@ def _to_int(value: float, rounding: Callable[[float], Any]) -> int:
     """``cvRound`` / ``cvCeil`` / ``cvFloor`` into int32: non-finite values give ``INT32_MIN``; finite ones
     beyond int32 saturate (OpenCV 5) or give ``INT32_MIN`` (4.x; :mod:`wirenet.ops._opencv_version`)."""
     if not math.isfinite(value):
-        return _INT32_MIN
+        return INT32_MIN
     result = int(rounding(value))
-    if _INT32_MIN <= result <= INT32_MAX:
+    if INT32_MIN <= result <= INT32_MAX:
         return result
-    return _INT32_MIN if overflow_gives_int_min() or result < 0 else INT32_MAX
+    return INT32_MIN if overflow_gives_int_min() or result < 0 else INT32_MAX
 
 
 def get_optimal_new_camera_matrix(camera: CameraModel, alpha: float, *, new_size: tuple[int, int] | None = None,
