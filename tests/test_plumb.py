@@ -13,8 +13,8 @@ from hypothesis import strategies as st
 
 from wirenet import paper
 from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sum_look, _line_sums,
-                           _rectifying_grid, _ridge_response, _split_border, _split_scores, detect_plumb, line_sum_look,
-                           plumb_line, plumb_line_from_blocks, row_blocks)
+                           _rectifying_grid, _ridge_response, _split_border, _split_scores, column_pattern, detect_plumb,
+                           line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
@@ -607,6 +607,142 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
     loose = plumb_line(tensor, camera, params=PlumbParams(support_min=0.03, votes_confirm_z_max=None))
     assert bool(loose["found"][0]) and float(loose["support"][0]) < 0.05
     assert not bool(plumb_line(tensor, camera)["found"][0])
+
+
+def _column_noise_scene(seed: int, sd: float, *, wire: bool) -> tuple[np.ndarray, CameraModel]:
+    """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943), noise of 2 grey levels,
+    every raw pixel column offset by N(0, ``sd``) before a JPEG of quality 92, and with ``wire`` a
+    wire of 12 grey levels at x = 1400, tilted 0.003."""
+    camera = view_camera("LtoL", scale=0.5)
+    width, height = camera.size
+    rng = np.random.default_rng(seed)
+    y, x = np.mgrid[:height, :width]
+    wall = (50 + 15 * np.sin(x / 230.0 + seed) * np.cos(y / 190.0)).astype(np.float32)
+    if wire:
+        wall = add_wire(wall, camera, 1400.0, contrast=12.0, tilt=0.003, width_px=0.23, psf_sigma=0.3)
+    noisy = wall + rng.normal(0, 2.0, wall.shape) + rng.normal(0, sd, width)
+    image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+    return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1], cv2.IMREAD_GRAYSCALE), camera
+
+
+NO_COLUMN_PATTERN = PlumbParams(column_pattern_stripes=None)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_sensors_column_noise_is_not_a_wire(seed):
+    # 0.35 grey levels of column noise: summed down a pixel column near the principal point, where
+    # undistortion leaves it straight, it is a plumb line of z 16-33, taken for the wire with the
+    # pattern left in, in the frame without a wire and (seed 0) in the one with it.
+    bare, camera = _column_noise_scene(seed, 0.35, wire=False)
+    left_in = detect_plumb(bare[None], camera, NO_COLUMN_PATTERN)[0]
+    assert left_in.found and abs(left_in.x - 943) < 40, left_in  # what the pattern's removal is for
+    assert bool(column_pattern(row_blocks(torch.from_numpy(bare)[None, None])).any())
+    assert not detect_plumb(bare[None], camera)[0].found
+    wired, _ = _column_noise_scene(seed, 0.35, wire=True)
+    found = detect_plumb(wired[None], camera)[0]
+    assert found.found and abs(found.x - 1400.0) < 0.25, found
+
+
+def test_without_column_noise_nothing_is_taken_off(frames):
+    # The twin's frames, and the same wall as above without the sensor's pattern: no pattern is
+    # found, so the detector answers as it does without the check, bit for bit.
+    images = [image for _, with_wire, without, _ in frames for image in (with_wire, without)]
+    images += [_column_noise_scene(seed, 0.0, wire=wire)[0] for seed in (0, 1) for wire in (False, True)]
+    for image in images:
+        blocks = row_blocks(torch.from_numpy(image)[None, None])
+        assert not column_pattern(blocks).any()
+    view, with_wire, without, _ = frames[1]
+    camera = view_camera(view, scale=SCALE)
+    batch = torch.from_numpy(np.stack([with_wire, without]))[:, None]
+    checked, unchecked = plumb_line(batch, camera), plumb_line(batch, camera, params=NO_COLUMN_PATTERN)
+    for key in checked:
+        assert torch.equal(checked[key], unchecked[key]) or (checked[key].isnan() == unchecked[key].isnan()).all(), key
+
+
+@settings(max_examples=examples(8), deadline=None)
+@given(sd=st.floats(0.3, 3.0), noise=st.floats(0.5, 4.0), width=st.integers(200, 1200), blocks=st.integers(40, 200),
+       seed=st.integers(0, 2 ** 16))
+def test_column_pattern_recovers_a_columns_offsets(sd, noise, width, blocks, seed):
+    # Row blocks of noise (``noise`` per block) over a smooth wall, every column offset by N(0, sd),
+    # sd at least 0.3 of a grey level and five times the noise of a half's mean: found, and the
+    # fine-scale part of the offsets (what the detector's kernels see) is taken off to a tenth.
+    rng = np.random.default_rng(seed)
+    sd = max(sd, 5 * noise / math.sqrt(blocks // 2))
+    columns = rng.normal(0, sd, width)
+    x = np.arange(width)
+    wall = 80 + 20 * np.sin(x / 97.0)[None, :] * np.cos(np.arange(blocks) / 31.0)[:, None]
+    means = torch.tensor(wall + columns + rng.normal(0, noise, (blocks, width)), dtype=torch.float32)[None, None]
+    offsets = column_pattern(means)
+    assert offsets.shape == (1, width) and bool(offsets.any())
+
+    def fine(profile):  # the Laplacian across x, away from the ends
+        return profile[2:-2] - 0.5 * (profile[1:-3] + profile[3:-1])
+
+    left = fine(columns - offsets[0].double().numpy())
+    assert np.std(left) < 0.1 * np.std(fine(columns)) + 3 * noise / math.sqrt(blocks), (np.std(left), sd)
+
+
+def test_a_wire_crossing_the_columns_survives_the_patterns_removal():
+    # Column noise and a tilted wire: the offsets taken off are the columns', not the wire's (it
+    # crosses each column over under a quarter of the height, which the middle half of the blocks leaves out).
+    rng = np.random.default_rng(5)
+    blocks, width = 187, 1000
+    columns = rng.normal(0, 0.5, width)
+    means = 60 + columns + rng.normal(0, 0.3, (blocks, width))
+    path = 300 + 0.01 * 16 * (np.arange(blocks) - blocks / 2)  # 0.01 px per row, 16 rows per block
+    means += 10 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
+    offsets = column_pattern(torch.tensor(means, dtype=torch.float32)[None, None])[0].double().numpy()
+    near = slice(280, 321)
+    assert np.abs(offsets[near] - (columns[near] - np.mean(columns[near]))).max() < 0.6
+    assert np.abs(offsets[near]).max() < 2.5  # the wire's 10 grey levels do not enter
+
+
+def test_a_strong_line_on_one_pixel_column_is_left_in_place():
+    # A plumb line of 10 grey levels on one pixel column over the whole height, in a frame with 0.5
+    # grey levels of column noise: far beyond twice the 99th percentile of the offsets found, so
+    # it is a structure, not the sensor's, and stays (a faint one would go with the pattern).
+    rng = np.random.default_rng(8)
+    height, width = 600, 800
+    pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width)
+    pixels[:, 400] += 10
+    image = torch.tensor(pixels, dtype=torch.float32)[None, None]
+    offsets = column_pattern(row_blocks(image))[0]
+    assert bool(offsets.any()) and float(offsets[400]) == 0.0
+    out = plumb_line(image, None)
+    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400) < 0.25, out
+
+
+def test_column_pattern_options_are_checked():
+    for bad in (0, 41, True, 2.5):
+        with pytest.raises(ValueError, match="column_pattern_stripes"):
+            PlumbParams(column_pattern_stripes=bad)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="column_pattern_z"):
+            PlumbParams(column_pattern_z=bad)
+    blocks = torch.rand(2, 1, 40, 300)
+    assert not column_pattern(blocks, params=NO_COLUMN_PATTERN).any()
+    with pytest.raises(ValueError, match="means"):
+        column_pattern(torch.rand(40, 300))
+
+
+def test_gradient_of_x_reaches_the_image_through_column_noise():
+    # Where a pattern is taken off, it is a constant to the gradient: x still moves with the pixels.
+    # The line is tilted 0.01, so that it crosses the columns (a line that stays on one pixel column
+    # over the whole height, in such a frame, is taken off with the pattern: see column_pattern).
+    rng = np.random.default_rng(3)
+    height, width = 600, 800
+    path = 500 + 0.01 * (np.arange(height) - (height - 1) / 2)
+    line = 12 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
+    pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width) + line
+    image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
+    assert bool(column_pattern(row_blocks(image.detach())).any())
+    out = plumb_line(image, None)
+    assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
+    out["x"].sum().backward()
+    grad = image.grad[0, 0]
+    assert torch.isfinite(grad).all()
+    middle = height // 2  # brightening the pixels right of the line there pulls it right
+    assert float(grad[middle - 20:middle + 20, 501:503].sum()) > 0 > float(grad[middle - 20:middle + 20, 498:500].sum())
 
 
 def _gravel_with_a_crack(seed: int, *, wire: bool) -> tuple[np.ndarray, object]:

@@ -10,6 +10,10 @@ What the paper's methods could not use, and this detector does:
   (noise down by the square root of the block height, the wire untouched), and the votes of every
   block along a candidate line are added up: a faint wire in a dark session is the sum of
   hundreds of weak answers, while a crack or a glare streak only answers over part of the height.
+- **A sensor's column noise is not a wire.** A pixel column offset by a fraction of a grey level
+  over the whole height sums like a faint wire, and near the principal point it is a straight
+  plumb line; where a frame shows such an offset on columns across its width
+  (:func:`column_pattern`), it is taken off the blocks first.
 - **Contrast-free votes.** Each answer is measured in units of the frame's own noise and
   saturated (``tanh``), so neither a dark session nor one strong distractor dominates.
 - **No remapping.** Ridge points are found in the raw (distorted) frame and only their
@@ -66,8 +70,19 @@ from wirenet.ops._checks import check_image_batch
 from wirenet.ops._native import native_available, native_module
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
-__all__ = ["PlumbParams", "plumb_line", "row_blocks", "plumb_line_from_blocks", "line_sum_look", "PlumbLineDetector",
-           "detect_plumb"]
+__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "plumb_line_from_blocks", "line_sum_look",
+           "PlumbLineDetector", "detect_plumb"]
+
+#: :func:`column_pattern` counts the stripes of the width in which a column pattern shows.
+_COLUMN_PATTERN_STRIPES = 40
+#: and takes off each column's offset less a Gaussian of this many pixels of the offsets: the
+#: detector's kernels read 1-8 px, so the column noise left, smoothed over 3 px, is too smooth for them.
+_COLUMN_PATTERN_SMOOTHING = 3.0
+#: and leaves a column as it is where the offset found exceeds this many times the median offset of
+#: the columns that showed the pattern, and this many robust deviations of all the offsets: a
+#: sensor's are alike across the frame, a structure's stand out.
+_COLUMN_PATTERN_LIMIT = 4.0
+_COLUMN_PATTERN_SPREAD_LIMIT = 4.5
 
 
 @dataclasses.dataclass(frozen=True)
@@ -288,6 +303,22 @@ class PlumbParams:
             :func:`_gaussian_offset`), or ``"parabola"``, through the discrete Laplacian (the
             releases before; up to 0.2 px off for a wire plumb in the raw image, where every row
             puts it at the same sub-pixel phase). On twin-1-256, median error 0.012 -> 0.007 px.
+        column_pattern_stripes, column_pattern_z: a camera's column fixed-pattern noise (every
+            pixel column offset by its own fraction of a grey level, the same in every row, as
+            column amplifiers and converters leave it) sums along a pixel column as a wire's
+            contrast does, and near the principal point, where undistortion leaves a column
+            straight, such a column is a plumb line. Each frame is checked for it
+            (:func:`column_pattern`): the Laplacian across x of the blocks' mean over the top half
+            and over the bottom half must agree on a column, both beyond ``column_pattern_z``
+            robust deviations of their difference, in at least ``column_pattern_stripes`` of 40
+            stripes of the width. A wire, a rope or a step bends with the distortion and stays on
+            one pixel column in a stripe or two at most, so the pattern is a sensor's; where it is
+            found, each column's offset is taken off every block before anything else. Measured
+            (docs/detector.md, "Column fixed-pattern noise"): 1,264 twin and wall frames without
+            such noise reach 7 stripes; with 0.35 grey levels of it before the JPEG, 35 or more;
+            on the twin's 320 frames without a wire of ``bench/no_wire.py`` with 0.2 / 0.35 grey
+            levels of it, 120 / 313 false detections without the check and 1 / 5 with it; where
+            no pattern is found, the answers are those without the check. ``None``: never.
     """
 
     block_rows: int = 16
@@ -328,6 +359,8 @@ class PlumbParams:
     votes_confirm_strong_top_share: float = 0.9
     votes_span_support_max: float | None = 0.3
     votes_span_top_share: float = 0.95
+    column_pattern_stripes: int | None = 12
+    column_pattern_z: float = 4.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -365,6 +398,13 @@ class PlumbParams:
             raise ValueError(f"votes_span_top_share must be a share in (0, 1], got {self.votes_span_top_share!r}")
         if not math.isfinite(self.line_agreed_other_z_min):
             raise ValueError(f"line_agreed_other_z_min must be a finite z, got {self.line_agreed_other_z_min!r}")
+        stripes = self.column_pattern_stripes
+        if stripes is not None and (isinstance(stripes, bool) or not isinstance(stripes, int)
+                                    or not 1 <= stripes <= _COLUMN_PATTERN_STRIPES):
+            raise ValueError(f"column_pattern_stripes must be a count of stripes from 1 to {_COLUMN_PATTERN_STRIPES} "
+                             f"or None, got {stripes!r}")
+        if not (math.isfinite(self.column_pattern_z) and self.column_pattern_z > 0):
+            raise ValueError(f"column_pattern_z must be a finite z > 0, got {self.column_pattern_z!r}")
 
 
 @lru_cache(maxsize=16)
@@ -494,6 +534,127 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
     return total.float() / block
 
 
+def column_pattern(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
+    """A sensor's column fixed-pattern noise in row blocks: each column's offset, or zeros where a frame shows none.
+
+    Column amplifiers and converters give every pixel column of a sensor its own small offset, the
+    same in every row. Summed along a column over the height, as the detector sums a wire's
+    contrast, a fraction of a grey level of it stands out like a faint wire, and near the principal
+    point, where undistortion leaves a pixel column straight, the column is a plumb line. Scene
+    structure does not do that across the frame: a wire, a rope or a step that is plumb in the world
+    bends with the distortion, so it stays on one pixel column in a stripe or two near the
+    principal point at most.
+
+    Args:
+        means: ``(B, 1, Hb, W)`` row blocks (:func:`row_blocks`), two rows of blocks or more.
+        params: ``column_pattern_stripes`` and ``column_pattern_z`` (see :class:`PlumbParams`).
+
+    Returns:
+        ``(B, W)`` in ``means``' floating dtype, without gradients: the offset to take off each
+        column of every block, zeros for a frame in which no pattern is found (and for every frame
+        when ``params.column_pattern_stripes`` is ``None``).
+
+    Notes:
+        Found: the Laplacian across x (``L = p - (p_left + p_right) / 2``) of the blocks' mean over
+        the top half and over the bottom half agree on a column (the same sign, both beyond
+        ``column_pattern_z`` times the robust standard deviation of their difference over the
+        columns where they are not both 0, divided by the square root of 2) in at least
+        ``column_pattern_stripes`` of 40 stripes of the width.
+
+        The offset, from each half of the height: the mean of the middle half of each column's
+        blocks there (so a wire that crosses the column over less than a quarter of them does
+        not enter it), less a 3-px Gaussian of those means across x (what is left of the pattern
+        is too smooth for the detector's kernels, which read 1-8 px); then of the two halves'
+        values the one nearer zero where they have the same sign, else zero; and zero where
+        that exceeds both four times the median offset of the columns that showed the pattern
+        and 4.5 robust standard deviations of all the offsets. A sensor's offset is the
+        same in both halves and like the other columns'; the border or the gap of a rope that
+        stays near one column (near the principal point) changes along the height or stands
+        out, and taking its mean off every block would draw a line of its own there. A wire
+        that stays on one pixel column over more than a quarter of the height, in a frame with
+        such noise, is taken off with the pattern if it is as faint as the pattern's offsets:
+        the frame cannot tell the two apart there.
+
+    Example:
+        >>> means = 100 + torch.randn(1, 1, 200, 800) * 0.2
+        >>> means += torch.randn(800) * 0.5  # every column offset, the same in every row
+        >>> offsets = column_pattern(means)
+        >>> bool(offsets.abs().amax() > 0), float((means - offsets[:, None, None]).mean(dim=2).std()) < 0.2
+        (True, True)
+    """
+    check_image_batch(means, "means")
+    batch, _, blocks, width = means.shape
+    dtype = means.dtype if means.is_floating_point() else torch.float32
+    offsets = torch.zeros(batch, width, dtype=dtype, device=means.device)
+    if params.column_pattern_stripes is None or blocks < 2 or width < 3:
+        return offsets
+    with torch.no_grad():
+        y = means[:, 0].detach().to(dtype)
+        half = blocks // 2
+        top, bottom = (_across_laplacian(part.mean(dim=1)) for part in (y[:, :half], y[:, half:2 * half]))
+        # each half's own noise, over the columns that have any (not a stretch clipped to black)
+        difference = torch.where((top != 0) | (bottom != 0), top - bottom, torch.nan)
+        deviation = (difference - difference.nanmedian(dim=1, keepdim=True).values).abs()
+        spread = 1.4826 * deviation.nanmedian(dim=1).values.nan_to_num(0.0) / math.sqrt(2)
+        bar = params.column_pattern_z * spread.clamp_min(torch.finfo(dtype).tiny)[:, None]
+        agreed = (torch.sign(top) == torch.sign(bottom)) & (top.abs() > bar) & (bottom.abs() > bar)
+        stripes = min(_COLUMN_PATTERN_STRIPES, width)
+        step = width // stripes
+        shown = agreed[:, :stripes * step].reshape(batch, stripes, step).any(dim=2).sum(dim=1)
+        found = shown >= params.column_pattern_stripes
+        if bool(found.any()):
+            # each half's level of every column (its middle half of blocks), its fine-scale part,
+            # and of the two the smaller where they agree: a sensor's offset is the same in both,
+            # a rope's or a step's border near the principal point is not
+            halves = [_middle_mean(part[found]) for part in (y[:, :half], y[:, half:])]
+            upper, lower = (level - _gaussian_across(level, _COLUMN_PATTERN_SMOOTHING) for level in halves)
+            agree = torch.sign(upper) == torch.sign(lower)
+            offset = torch.where(agree, torch.sign(upper) * torch.minimum(upper.abs(), lower.abs()),
+                                 torch.zeros_like(upper))
+            # an offset far beyond those of the columns that showed the pattern is a structure's (a
+            # rope's border or gap that stays on one column near the principal point): left in place
+            # (after a JPEG most columns' offsets are rounded away and those that showed it are the
+            # pattern; without one, the pattern is on every column, and its spread tells)
+            shown_level = torch.where(agreed[found], offset.abs(), torch.nan).nanmedian(dim=1, keepdim=True).values
+            spread_level = 1.4826 * offset.abs().median(dim=1, keepdim=True).values
+            limit = torch.maximum(_COLUMN_PATTERN_LIMIT * shown_level, _COLUMN_PATTERN_SPREAD_LIMIT * spread_level)
+            offsets[found] = torch.where(offset.abs() <= limit, offset, torch.zeros_like(offset))
+    return offsets
+
+
+def _middle_mean(blocks: torch.Tensor) -> torch.Tensor:
+    """The mean of the middle half of each column's values, ``(B, N, W) -> (B, W)``: a wire that
+    crosses the column over under a quarter of them does not enter it.
+
+    On the CPU it is NumPy's selection (the same values, summed in another order: within float
+    round-off of the sort), twice as fast as sorting every column.
+    """
+    count = blocks.shape[1]
+    quarter = count // 4
+    columns = blocks.transpose(1, 2)
+    if blocks.device.type == "cpu" and not blocks.requires_grad and count > 1:
+        chosen = np.partition(columns.contiguous().numpy(), [quarter, count - quarter - 1], axis=-1)
+        middle = chosen[..., quarter:count - quarter].mean(axis=-1, dtype=np.float64)
+        return torch.from_numpy(middle).to(blocks.dtype)
+    return columns.sort(dim=-1).values[..., quarter:count - quarter].mean(dim=-1)
+
+
+def _across_laplacian(profile: torch.Tensor) -> torch.Tensor:
+    """``p - (p_left + p_right) / 2`` of ``(B, W)`` profiles, the ends repeated."""
+    padded = torch.nn.functional.pad(profile[:, None], (1, 1), mode="replicate")[:, 0]
+    return profile - 0.5 * (padded[:, :-2] + padded[:, 2:])
+
+
+def _gaussian_across(profile: torch.Tensor, sigma: float) -> torch.Tensor:
+    """``(B, W)`` profiles smoothed by a Gaussian of ``sigma`` pixels across x, the ends repeated."""
+    reach = math.ceil(4 * sigma)
+    taps = torch.arange(-reach, reach + 1, dtype=profile.dtype, device=profile.device)
+    kernel = torch.exp(-0.5 * (taps / sigma) ** 2)
+    kernel = kernel / kernel.sum()
+    padded = torch.nn.functional.pad(profile[:, None], (reach, reach), mode="replicate")
+    return torch.nn.functional.conv1d(padded, kernel.view(1, 1, -1))[:, 0]
+
+
 def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraModel | None = None,
                            params: PlumbParams = PlumbParams(),
                            window: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -518,6 +679,9 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
         camera = camera.for_image(width, height)
     device = means.device
     y = means if means.is_floating_point() else means.float()
+    offsets = column_pattern(y, params=params)  # a sensor's column noise, where a frame shows it
+    if bool(offsets.any()):
+        y = y - offsets[:, None, None, :]
 
     response = _ridge_response(y, params)[:, 0]  # (B, Hb, W)
     laplace = torch.zeros_like(y[:, 0])
