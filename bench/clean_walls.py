@@ -32,7 +32,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from real_texture import _plumb_overrides  # noqa: E402  (beside this script)
+from real_texture import plumb_overrides  # noqa: E402  (beside this script)
 from wirenet import paper  # noqa: E402  (after the path set-up, so the checkout is used)
 from wirenet.plumb import PlumbParams, detect_plumb  # noqa: E402
 from wirenet.synth import add_wire, view_camera  # noqa: E402
@@ -91,7 +91,7 @@ def main() -> None:
     args = parser.parse_args()
     if args.scenes < 1:
         parser.error("--scenes must be at least 1")
-    params = PlumbParams(**_plumb_overrides(parser, args.plumb))
+    params = PlumbParams(**plumb_overrides(parser, args.plumb))
     torch.set_num_threads(2)
     rows = []
     for kind in KINDS:

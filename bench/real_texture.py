@@ -21,7 +21,9 @@ wire (everything else identical), so the false detections are counted on the sam
 Prints the detection rate (right: found within 3 px at 4000 px width) and false detections, for
 wirenet's detector and the reference GCH, overall and by wire contrast, background, exposure and
 distractor; writes JSON ``{args, summary, frames: [...]}`` (``bench/results/real_texture.json``).
-Pass ``--save DIR`` to keep the frames as PNG with a ``labels.csv`` (contract 4) for
+``--column-noise SD`` adds a sensor's column fixed-pattern noise before the JPEG (every raw pixel
+column offset by its own N(0, SD) grey levels, the same in both frames of a scene), which the
+walls otherwise lack. Pass ``--save DIR`` to keep the frames as PNG with a ``labels.csv`` (contract 4) for
 ``wirenet detect`` and ``wirenet evaluate``.
 """
 
@@ -168,8 +170,14 @@ def _distract(rng: np.random.Generator, wall: np.ndarray, kind: str, avoid: floa
     return float(xc[height // 2])
 
 
-def render_scene(seed: int, scene: int, *, scale: float = 1.0) -> tuple[np.ndarray, np.ndarray, dict]:
-    """One scene rendered with and without its wire (both ``(H, W)`` uint8, JPEG round-tripped) and its truth."""
+def render_scene(seed: int, scene: int, *, scale: float = 1.0,
+                 column_noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
+    """One scene rendered with and without its wire (both ``(H, W)`` uint8, JPEG round-tripped) and its truth.
+
+    ``column_noise``: the standard deviation, in grey levels, of a column offset added to every raw
+    pixel column before the JPEG (a sensor's column fixed-pattern noise), drawn from a generator
+    of its own so that the scene is otherwise the same as without it.
+    """
     from wirenet.synth import add_wire, view_camera
 
     rng = np.random.default_rng([seed, scene])
@@ -199,17 +207,19 @@ def render_scene(seed: int, scene: int, *, scale: float = 1.0) -> tuple[np.ndarr
     read = rng.uniform(0.5, 3.0)
     quality = int(rng.integers(80, 96))
     noise = rng.standard_normal(shape).astype(np.float32)
+    columns = (np.random.default_rng([seed, scene, 2]).standard_normal(width) * column_noise).astype(np.float32)
     frames = []
     for radiance in (with_wire, wall):
         sd = np.sqrt(np.maximum(radiance, 0) * shot * scale * scale + (read * scale) ** 2)
-        image = np.clip(np.rint(radiance + sd * noise), 0, 255).astype(np.uint8)
+        image = np.clip(np.rint(radiance + sd * noise + columns), 0, 255).astype(np.uint8)
         ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
             raise RuntimeError(f"JPEG encoding failed for scene {scene} of seed {seed}")
         frames.append(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))
     truth = {"seed": seed, "scene": scene, "view": view, "camera": camera.name, "x": x, "tilt": tilt,
              "background": background, "dark": bool(dark), "distractors": distractors, "distractor_x": distractor_x,
-             "contrast": float(np.mean(np.abs(profile))), "noise": float(np.mean(sd)), "jpeg": quality}
+             "contrast": float(np.mean(np.abs(profile))), "noise": float(np.mean(sd)), "jpeg": quality,
+             "column_noise": column_noise}
     return frames[0], frames[1], truth
 
 
@@ -221,9 +231,9 @@ def one_scene(job: tuple[int, int, float, bool, str | None, dict]) -> list[dict]
     from wirenet.synth import view_camera
 
     torch.set_num_threads(1)
-    seed, scene, scale, with_gch, save, overrides = job
+    seed, scene, scale, column_noise, with_gch, save, overrides = job
     params = PlumbParams(**overrides)
-    wired, bare, truth = render_scene(seed, scene, scale=scale)
+    wired, bare, truth = render_scene(seed, scene, scale=scale, column_noise=column_noise)
     camera = view_camera(truth["view"], scale=scale)
     tolerance = 3 * camera.size[0] / 4000
     rows = []
@@ -275,7 +285,8 @@ def summarise(rows: list[dict], methods: list[str]) -> dict:
     return out
 
 
-def _plumb_overrides(parser: argparse.ArgumentParser, items: list[str]) -> dict:
+def plumb_overrides(parser: argparse.ArgumentParser, items: list[str]) -> dict:
+    """``--plumb NAME=VALUE`` items as :class:`wirenet.plumb.PlumbParams` fields (``None`` for None)."""
     import dataclasses
 
     from wirenet.plumb import PlumbParams
@@ -299,6 +310,9 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--scenes", type=int, default=64)
     parser.add_argument("--scale", type=float, default=1.0, help="resolution relative to 4000 x 3000")
+    parser.add_argument("--column-noise", type=float, default=0.0, metavar="SD",
+                        help="a sensor's column fixed-pattern noise: every raw pixel column offset by N(0, SD) "
+                             "grey levels before the JPEG (default 0)")
     parser.add_argument("--no-gch", action="store_true", help="run wirenet's detector only")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--plumb", nargs="*", default=[], metavar="NAME=VALUE",
@@ -308,13 +322,15 @@ def main() -> None:
     args = parser.parse_args()
     if args.scenes < 1 or not 0 < args.scale <= 1:
         parser.error("--scenes must be >= 1 and --scale in (0, 1]")
+    if not (math.isfinite(args.column_noise) and args.column_noise >= 0):
+        parser.error(f"--column-noise must be a finite standard deviation >= 0, got {args.column_noise}")
     if args.save:
         for view in paper.VIEWS:
             (args.save / view).mkdir(parents=True, exist_ok=True)
-    overrides = _plumb_overrides(parser, args.plumb)
+    overrides = plumb_overrides(parser, args.plumb)
     methods = ["wirenet"] + ([] if args.no_gch else ["gch"])
-    jobs = [(args.seed, scene, args.scale, not args.no_gch, str(args.save) if args.save else None, overrides)
-            for scene in range(args.scenes)]
+    jobs = [(args.seed, scene, args.scale, args.column_noise, not args.no_gch, str(args.save) if args.save else None,
+             overrides) for scene in range(args.scenes)]
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         rows = [row for pair in pool.map(one_scene, jobs) for row in pair]
     if args.save:
@@ -324,7 +340,8 @@ def main() -> None:
             for r in rows:
                 writer.writerow([r["file"], f"{r['x']:.4f}" if r["has_wire"] else ""])
     summary = summarise(rows, methods)
-    print(f"seed {args.seed}, {args.scenes} scenes at {args.scale:g} x 4000 x 3000, each with and without its wire")
+    noise = f", column noise {args.column_noise:g} grey levels" if args.column_noise else ""
+    print(f"seed {args.seed}, {args.scenes} scenes at {args.scale:g} x 4000 x 3000, each with and without its wire{noise}")
     print(f"{'group':<24} {'frames':>6} " + " ".join(f"{m + ' right %':>15} {m + ' wrong':>12}" for m in methods))
     for name, g in summary.items():
         if name == "no wire":
