@@ -609,17 +609,18 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
-def _column_noise_scene(seed: int, sd: float, *, wire: bool) -> tuple[np.ndarray, CameraModel]:
-    """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943), noise of 2 grey levels,
+def _column_noise_scene(seed: int, sd: float, *, wire: bool, x_wire: float = 1400.0, tilt: float = 0.003,
+                        contrast: float = 12.0) -> tuple[np.ndarray, CameraModel]:
+    """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943.6), noise of 2 grey levels,
     every raw pixel column offset by N(0, ``sd``) before a JPEG of quality 92, and with ``wire`` a
-    wire of 12 grey levels at x = 1400, tilted 0.003."""
+    wire of ``contrast`` grey levels at ``x_wire``, tilted ``tilt``."""
     camera = view_camera("LtoL", scale=0.5)
     width, height = camera.size
     rng = np.random.default_rng(seed)
     y, x = np.mgrid[:height, :width]
     wall = (50 + 15 * np.sin(x / 230.0 + seed) * np.cos(y / 190.0)).astype(np.float32)
     if wire:
-        wall = add_wire(wall, camera, 1400.0, contrast=12.0, tilt=0.003, width_px=0.23, psf_sigma=0.3)
+        wall = add_wire(wall, camera, x_wire, contrast=contrast, tilt=tilt, width_px=0.23, psf_sigma=0.3)
     noisy = wall + rng.normal(0, 2.0, wall.shape) + rng.normal(0, sd, width)
     image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1], cv2.IMREAD_GRAYSCALE), camera
@@ -641,6 +642,20 @@ def test_a_sensors_column_noise_is_not_a_wire(seed):
     wired, _ = _column_noise_scene(seed, 0.35, wire=True)
     found = detect_plumb(wired[None], camera)[0]
     assert found.found and abs(found.x - 1400.0) < 0.25, found
+
+
+@pytest.mark.parametrize("tilt", [0.0, 0.001])
+def test_a_plumb_wire_on_the_principal_point_is_kept_beside_column_noise(tilt):
+    # The one wire the check could take for the sensor's pattern: on the principal point, where it
+    # follows a pixel column. Spread over two columns by the lens, it stands beyond the pattern's
+    # offsets there and is found, within half a pixel at this size: the offsets of the two columns
+    # it covers, about a sixth of its own contrast there, move its centre (0.26 px here).
+    camera = view_camera("LtoL", scale=0.5)
+    cx = float(camera.for_image(*camera.size).K[0][2])
+    for sd, bound in ((0.0, 0.25), (0.35, 0.5)):
+        image, _ = _column_noise_scene(0, sd, wire=True, x_wire=cx + 0.3, tilt=tilt, contrast=8.0)
+        found = detect_plumb(image[None], camera)[0]
+        assert found.found and abs(found.x - (cx + 0.3)) < bound, (sd, found)
 
 
 def test_without_column_noise_nothing_is_taken_off(frames):
