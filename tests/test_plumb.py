@@ -13,7 +13,8 @@ from hypothesis import strategies as st
 
 from wirenet import paper
 from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sum_look, _line_sums,
-                           _rectifying_grid, _ridge_response, _split_border, _split_scores, column_pattern, detect_plumb,
+                           _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain, column_pattern,
+                           detect_plumb,
                            line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
@@ -610,17 +611,23 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
 
 
 def _column_noise_scene(seed: int, sd: float, *, wire: bool, x_wire: float = 1400.0, tilt: float = 0.003,
-                        contrast: float = 12.0) -> tuple[np.ndarray, CameraModel]:
+                        contrast: float = 12.0, gain: float = 0.0) -> tuple[np.ndarray, CameraModel]:
     """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943.6), noise of 2 grey levels,
     every raw pixel column offset by N(0, ``sd``) before a JPEG of quality 92, and with ``wire`` a
-    wire of ``contrast`` grey levels at ``x_wire``, tilted ``tilt``."""
+    wire of ``contrast`` grey levels at ``x_wire``, tilted ``tilt``. With ``gain``, the wall is lit
+    from below (0.4 to 1.8 times as bright from the top row to the bottom one) and the even and odd
+    columns scaled by ``1 + gain`` and ``1 - gain`` (two readout channels' gains)."""
     camera = view_camera("LtoL", scale=0.5)
     width, height = camera.size
     rng = np.random.default_rng(seed)
     y, x = np.mgrid[:height, :width]
     wall = (50 + 15 * np.sin(x / 230.0 + seed) * np.cos(y / 190.0)).astype(np.float32)
+    if gain:
+        wall = (wall * np.linspace(0.4, 1.8, height)[:, None]).astype(np.float32)
     if wire:
         wall = add_wire(wall, camera, x_wire, contrast=contrast, tilt=tilt, width_px=0.23, psf_sigma=0.3)
+    if gain:
+        wall = wall * (1 + gain * (-1.0) ** np.arange(width))
     noisy = wall + rng.normal(0, 2.0, wall.shape) + rng.normal(0, sd, width)
     image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1], cv2.IMREAD_GRAYSCALE), camera
@@ -665,7 +672,7 @@ def test_without_column_noise_nothing_is_taken_off(frames):
     images += [_column_noise_scene(seed, 0.0, wire=wire)[0] for seed in (0, 1) for wire in (False, True)]
     for image in images:
         blocks = row_blocks(torch.from_numpy(image)[None, None])
-        assert not column_pattern(blocks).any()
+        assert not column_pattern(blocks).any() and not column_gain(blocks).any()
     view, with_wire, without, _ = frames[1]
     camera = view_camera(view, scale=SCALE)
     batch = torch.from_numpy(np.stack([with_wire, without]))[:, None]
@@ -727,6 +734,81 @@ def test_a_strong_line_on_one_pixel_column_is_left_in_place():
     assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400) < 0.25, out
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_a_sensors_column_gains_are_not_a_wire(seed):
+    # Odd and even columns read with gains 1 -+ 0.01, on a wall lit from below: near the principal
+    # point a plumb line of z 25-27 with the pattern left in. The halves' offsets differ with their
+    # light (and the JPEG keeps them unevenly), so column_pattern does not find it; column_gain does.
+    bare, camera = _column_noise_scene(seed, 0.0, wire=False, gain=0.01)
+    left_in = detect_plumb(bare[None], camera, NO_COLUMN_PATTERN)[0]
+    assert left_in.found and abs(left_in.x - 943) < 40, left_in  # what the gains' removal is for
+    blocks = row_blocks(torch.from_numpy(bare)[None, None])
+    assert not column_pattern(blocks).any() and bool(column_gain(blocks).any())
+    assert not detect_plumb(bare[None], camera)[0].found
+    wired, _ = _column_noise_scene(seed, 0.0, wire=True, gain=0.01)
+    found = detect_plumb(wired[None], camera)[0]
+    assert found.found and abs(found.x - 1400.0) < 0.25, found
+
+
+def test_a_plumb_wire_on_the_principal_point_is_kept_beside_column_gains():
+    # The wire on a pixel column at the principal point stands far beyond the gains' pattern
+    # (8 grey levels against about half a level), so the limit leaves its columns as they are.
+    camera = view_camera("LtoL", scale=0.5)
+    cx = float(camera.for_image(*camera.size).K[0][2])
+    image, _ = _column_noise_scene(0, 0.0, wire=True, x_wire=cx + 0.3, tilt=0.0, contrast=8.0, gain=0.01)
+    assert bool(column_gain(row_blocks(torch.from_numpy(image)[None, None])).any())
+    found = detect_plumb(image[None], camera)[0]
+    assert found.found and abs(found.x - (cx + 0.3)) < 0.5, found
+
+
+@settings(max_examples=examples(8), deadline=None)
+@given(sd=st.floats(0.005, 0.03), noise=st.floats(0.5, 4.0), width=st.integers(200, 1200),
+       blocks=st.integers(40, 200), odd_even=st.booleans(), seed=st.integers(0, 2 ** 16))
+def test_column_gain_recovers_a_columns_gains(sd, noise, width, blocks, odd_even, seed):
+    # Row blocks of a wall lit 4 times as brightly at the bottom as at the top, every column scaled
+    # by 1 + g (odd and even columns -+ sd, or g from N(0, sd)), g at least five times the noise of a
+    # half's mean relative to its level: found, and the fine-scale part of the gains is taken off
+    # each half to a tenth.
+    rng = np.random.default_rng(seed)
+    level = 40.0  # the darkest row's wall
+    sd = max(sd, 5 * noise / (level * math.sqrt(blocks // 2)))
+    gains = sd * (-1.0) ** np.arange(width) if odd_even else rng.normal(0, sd, width)
+    x = np.arange(width)
+    light = np.linspace(1.0, 4.0, blocks)[:, None]
+    wall = level * light * (1 + 0.2 * np.sin(x / 97.0)[None, :])
+    means = wall * (1 + gains) + rng.normal(0, noise, (blocks, width))
+    found = column_gain(torch.tensor(means, dtype=torch.float32)[None, None])
+    assert found.shape == (1, blocks, width) and bool(found.any())
+    corrected = means / (1 + found[0].double().numpy())
+
+    def fine(profile):  # the Laplacian across x, away from the ends
+        return profile[2:-2] - 0.5 * (profile[1:-3] + profile[3:-1])
+
+    for rows in (slice(0, blocks // 2), slice(blocks // 2, blocks)):
+        left = fine(corrected[rows].mean(axis=0) / wall[rows].mean(axis=0))
+        bound = 0.1 * np.std(fine(gains)) + 3 * noise / (level * math.sqrt(blocks // 2))
+        assert np.std(left) < bound, (np.std(left), sd, rows)
+
+
+def test_gradient_of_x_reaches_the_image_through_column_gains():
+    # Where gains are taken off, the blocks are divided by constants: x still moves with the pixels.
+    rng = np.random.default_rng(4)
+    height, width = 600, 800
+    path = 500 + 0.01 * (np.arange(height) - (height - 1) / 2)
+    line = 12 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
+    light = np.linspace(40, 160, height)[:, None]
+    pixels = (light + line) * (1 + 0.01 * (-1.0) ** np.arange(width)) + rng.normal(0, 1, (height, width))
+    image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
+    assert bool(column_gain(row_blocks(image.detach())).any())
+    out = plumb_line(image, None)
+    assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
+    out["x"].sum().backward()
+    grad = image.grad[0, 0]
+    assert torch.isfinite(grad).all()
+    middle = height // 2  # brightening the pixels right of the line there pulls it right
+    assert float(grad[middle - 20:middle + 20, 501:503].sum()) > 0 > float(grad[middle - 20:middle + 20, 498:500].sum())
+
+
 def test_column_pattern_options_are_checked():
     for bad in (0, 41, True, 2.5):
         with pytest.raises(ValueError, match="column_pattern_stripes"):
@@ -734,10 +816,13 @@ def test_column_pattern_options_are_checked():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="column_pattern_z"):
             PlumbParams(column_pattern_z=bad)
-    blocks = torch.rand(2, 1, 40, 300)
+    blocks = (100 + torch.rand(2, 1, 40, 300)) * (1 + 0.05 * (-1) ** torch.arange(300))
+    assert bool(column_gain(blocks).any())
     assert not column_pattern(blocks, params=NO_COLUMN_PATTERN).any()
-    with pytest.raises(ValueError, match="means"):
-        column_pattern(torch.rand(40, 300))
+    assert not column_gain(blocks, params=NO_COLUMN_PATTERN).any()
+    for function in (column_pattern, column_gain):
+        with pytest.raises(ValueError, match="means"):
+            function(torch.rand(40, 300))
 
 
 def test_gradient_of_x_reaches_the_image_through_column_noise():

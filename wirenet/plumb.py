@@ -13,7 +13,8 @@ What the paper's methods could not use, and this detector does:
 - **A sensor's column noise is not a wire.** A pixel column offset by a fraction of a grey level
   over the whole height sums like a faint wire, and near the principal point it is a straight
   plumb line; where a frame shows such an offset on columns across its width
-  (:func:`column_pattern`), it is taken off the blocks first.
+  (:func:`column_pattern`), or a gain of its own on every column (:func:`column_gain`: two
+  readout channels for the odd and even columns), it is taken off the blocks first.
 - **Contrast-free votes.** Each answer is measured in units of the frame's own noise and
   saturated (``tanh``), so neither a dark session nor one strong distractor dominates.
 - **No remapping.** Ridge points are found in the raw (distorted) frame and only their
@@ -70,7 +71,7 @@ from wirenet.ops._checks import check_image_batch
 from wirenet.ops._native import native_available, native_module
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
-__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "plumb_line_from_blocks", "line_sum_look",
+__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks", "line_sum_look",
            "PlumbLineDetector", "detect_plumb"]
 
 #: :func:`column_pattern` counts the stripes of the width in which a column pattern shows.
@@ -83,6 +84,10 @@ _COLUMN_PATTERN_SMOOTHING = 3.0
 #: sensor's are alike across the frame, a structure's stand out.
 _COLUMN_PATTERN_LIMIT = 4.0
 _COLUMN_PATTERN_SPREAD_LIMIT = 4.5
+#: :func:`column_gain` leaves out columns darker than this many grey levels (their relative values are noise).
+_COLUMN_GAIN_DARK = 2.0
+#: and finds a gain pattern in a stripe where the two halves agree in sign on this share of its columns.
+_COLUMN_GAIN_AGREEMENT = 0.7
 
 
 @dataclasses.dataclass(frozen=True)
@@ -318,7 +323,12 @@ class PlumbParams:
             such noise reach 7 stripes; with 0.35 grey levels of it before the JPEG, 35 or more;
             on the twin's 320 frames without a wire of ``bench/no_wire.py`` with 0.2 / 0.35 grey
             levels of it, 120 / 313 false detections without the check and 1 / 5 with it; where
-            no pattern is found, the answers are those without the check. ``None``: never.
+            no pattern is found, the answers are those without the check. Where no offsets are
+            found, each frame is checked for column gains as well (:func:`column_gain`: odd and
+            even readout channels, or every column, scaled by its own factor; its halves' offsets
+            differ where they are lit differently): the halves' Laplacians relative to each
+            column's level must agree in sign on 70 % of the columns of ``column_pattern_stripes``
+            stripes; where found, the blocks are divided by each half's gains. ``None``: neither.
     """
 
     block_rows: int = 16
@@ -592,34 +602,129 @@ def column_pattern(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) 
         y = means[:, 0].detach().to(dtype)
         half = blocks // 2
         top, bottom = (_across_laplacian(part.mean(dim=1)) for part in (y[:, :half], y[:, half:2 * half]))
-        # each half's own noise, over the columns that have any (not a stretch clipped to black)
-        difference = torch.where((top != 0) | (bottom != 0), top - bottom, torch.nan)
-        deviation = (difference - difference.nanmedian(dim=1, keepdim=True).values).abs()
-        spread = 1.4826 * deviation.nanmedian(dim=1).values.nan_to_num(0.0) / math.sqrt(2)
-        bar = params.column_pattern_z * spread.clamp_min(torch.finfo(dtype).tiny)[:, None]
-        agreed = (torch.sign(top) == torch.sign(bottom)) & (top.abs() > bar) & (bottom.abs() > bar)
-        stripes = min(_COLUMN_PATTERN_STRIPES, width)
-        step = width // stripes
-        shown = agreed[:, :stripes * step].reshape(batch, stripes, step).any(dim=2).sum(dim=1)
-        found = shown >= params.column_pattern_stripes
+        found, agreed = _pattern_shown(top, bottom, params)
         if bool(found.any()):
-            # each half's level of every column (its middle half of blocks), its fine-scale part,
-            # and of the two the smaller where they agree: a sensor's offset is the same in both,
-            # a rope's or a step's border near the principal point is not
+            # each half's level of every column (its middle half of blocks), its fine-scale part
             halves = [_middle_mean(part[found]) for part in (y[:, :half], y[:, half:])]
             upper, lower = (level - _gaussian_across(level, _COLUMN_PATTERN_SMOOTHING) for level in halves)
-            agree = torch.sign(upper) == torch.sign(lower)
-            offset = torch.where(agree, torch.sign(upper) * torch.minimum(upper.abs(), lower.abs()),
-                                 torch.zeros_like(upper))
-            # an offset far beyond those of the columns that showed the pattern is a structure's (a
-            # rope's border or gap that stays on one column near the principal point): left in place
-            # (after a JPEG most columns' offsets are rounded away and those that showed it are the
-            # pattern; without one, the pattern is on every column, and its spread tells)
-            shown_level = torch.where(agreed[found], offset.abs(), torch.nan).nanmedian(dim=1, keepdim=True).values
-            spread_level = 1.4826 * offset.abs().median(dim=1, keepdim=True).values
-            limit = torch.maximum(_COLUMN_PATTERN_LIMIT * shown_level, _COLUMN_PATTERN_SPREAD_LIMIT * spread_level)
-            offsets[found] = torch.where(offset.abs() <= limit, offset, torch.zeros_like(offset))
+            offsets[found] = _pattern_value(upper, lower, agreed[found])
     return offsets
+
+
+def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
+    """A sensor's column gain pattern in row blocks: each column's gain less 1, or zeros where a frame shows none.
+
+    Some sensors read their odd and even columns (or every column) through amplifiers of slightly
+    different gain: each column is then scaled by its own factor, so its offset from its
+    neighbours grows with the light on it. Near the principal point such a column is as much a
+    plumb line as an offset one is (:func:`column_pattern`), but where the top of the frame is lit
+    and the bottom is not, the two halves' offsets differ and :func:`column_pattern` does not find
+    the pattern; relative to each column's level, the halves agree.
+
+    Args:
+        means: ``(B, 1, Hb, W)`` row blocks (:func:`row_blocks`), two rows of blocks or more.
+        params: ``column_pattern_stripes`` (see :class:`PlumbParams`), as for :func:`column_pattern`.
+
+    Returns:
+        ``(B, Hb, W)`` in ``means``' floating dtype, without gradients: ``g``, each block's gain
+        less 1 (the blocks divided by ``1 + g`` have none; the top half's blocks share one value per
+        column, the bottom half's another), zeros for a frame in which no pattern is found (and
+        for every frame when ``params.column_pattern_stripes`` is ``None``).
+
+    Notes:
+        Each half's mean profile is divided by its 3-px Gaussian across x (its level; columns
+        darker than 2 grey levels there are left out). Found: the Laplacians across x of the two
+        halves' relative profiles have the same sign on 70 % or more of the columns of at least
+        ``column_pattern_stripes`` of 40 stripes of the width (noise and texture: about half; in
+        1,264 twin and wall frames without such a pattern, one stripe at most reached 70 %). A
+        share of signs, not a size: a JPEG keeps a pattern on every column unevenly, more in one
+        half than in the other, which leaves :func:`column_pattern`'s test (sizes beyond the
+        spread of the halves' difference) short of it. Each half's ``g`` per column: the mean of
+        its middle half of blocks relative to its 3-px Gaussian, less 1, and zero where that stands
+        far beyond the values of the columns that agreed (:func:`column_pattern`'s limit). Each
+        half keeps its own: where a JPEG rounded the pattern away over a stretch of one half's
+        columns, the smaller of the two halves' values would leave the other's as a line.
+
+    Example:
+        >>> light = torch.linspace(40, 160, 200)[:, None]  # the top dark, the bottom lit
+        >>> odd_even = 1 + 0.01 * (-1) ** torch.arange(800)  # odd and even columns' gains 1 -+ 0.01
+        >>> means = (light + torch.randn(1, 1, 200, 800) * 0.2) * odd_even
+        >>> gains = column_gain(means)
+        >>> gains.shape, float((means[0, 0] / (1 + gains[0])).mean(dim=0).diff().abs().mean()) < 0.05
+        (torch.Size([1, 200, 800]), True)
+    """
+    check_image_batch(means, "means")
+    batch, _, blocks, width = means.shape
+    dtype = means.dtype if means.is_floating_point() else torch.float32
+    gains = torch.zeros(batch, blocks, width, dtype=dtype, device=means.device)
+    if params.column_pattern_stripes is None or blocks < 2 or width < 3:
+        return gains
+    with torch.no_grad():
+        y = means[:, 0].detach().to(dtype)
+        half = blocks // 2
+        top, bottom = (_across_laplacian(_relative(part.mean(dim=1))) for part in (y[:, :half], y[:, half:2 * half]))
+        # the share of each stripe's columns on which the halves agree in sign: a half of them
+        # for noise and texture (the two halves are different parts of the wall), nearly all for
+        # a pattern on every column, however unevenly a JPEG has kept it in the two halves
+        both = (top != 0) & (bottom != 0)
+        agreed = (torch.sign(top) == torch.sign(bottom)) & both
+        stripes = min(_COLUMN_PATTERN_STRIPES, width)
+        step = width // stripes
+        share = (agreed[:, :stripes * step].reshape(batch, stripes, step).sum(dim=2)
+                 / both[:, :stripes * step].reshape(batch, stripes, step).sum(dim=2).clamp_min(1))
+        found = (share >= _COLUMN_GAIN_AGREEMENT).sum(dim=1) >= params.column_pattern_stripes
+        if bool(found.any()):
+            # each half its own gains: a JPEG keeps the pattern over a stretch of columns in one half
+            # and rounds it away in the other, and the smaller of the two would leave a line there
+            upper, lower = (_limited(_relative(_middle_mean(part[found])), agreed[found])
+                            for part in (y[:, :half], y[:, half:]))
+            gains[found] = torch.cat([upper[:, None].expand(-1, half, -1),
+                                      lower[:, None].expand(-1, blocks - half, -1)], dim=1)
+    return gains
+
+
+def _relative(profile: torch.Tensor) -> torch.Tensor:
+    """``(B, W)`` profiles divided by their 3-px Gaussian across x, less 1; 0 where that is under 2 grey levels."""
+    level = _gaussian_across(profile, _COLUMN_PATTERN_SMOOTHING)
+    lit = level >= _COLUMN_GAIN_DARK
+    return torch.where(lit, profile / torch.where(lit, level, torch.ones_like(level)) - 1, torch.zeros_like(level))
+
+
+def _pattern_shown(top: torch.Tensor, bottom: torch.Tensor, params: PlumbParams) -> tuple[torch.Tensor, torch.Tensor]:
+    """Whether the halves' Laplacians ``(B, W)`` agree on a column in enough stripes: ``found (B,)`` and ``agreed (B, W)``."""
+    batch, width = top.shape
+    # each half's own noise, over the columns that have any (not a stretch clipped to black)
+    difference = torch.where((top != 0) | (bottom != 0), top - bottom, torch.nan)
+    deviation = (difference - difference.nanmedian(dim=1, keepdim=True).values).abs()
+    spread = 1.4826 * deviation.nanmedian(dim=1).values.nan_to_num(0.0) / math.sqrt(2)
+    bar = params.column_pattern_z * spread.clamp_min(torch.finfo(top.dtype).tiny)[:, None]
+    agreed = (torch.sign(top) == torch.sign(bottom)) & (top.abs() > bar) & (bottom.abs() > bar)
+    stripes = min(_COLUMN_PATTERN_STRIPES, width)
+    step = width // stripes
+    shown = agreed[:, :stripes * step].reshape(batch, stripes, step).any(dim=2).sum(dim=1)
+    return shown >= params.column_pattern_stripes, agreed
+
+
+def _pattern_value(upper: torch.Tensor, lower: torch.Tensor, agreed: torch.Tensor) -> torch.Tensor:
+    """Each column's pattern from the two halves' fine-scale values ``(B, W)``: of the two the one
+    nearer zero where they agree in sign (a sensor's pattern is the same in both, a rope's or a
+    step's border near the principal point is not), else zero; and zero where that stands far beyond
+    the values of the columns that showed the pattern (``agreed``)."""
+    agree = torch.sign(upper) == torch.sign(lower)
+    value = torch.where(agree, torch.sign(upper) * torch.minimum(upper.abs(), lower.abs()), torch.zeros_like(upper))
+    return _limited(value, agreed)
+
+
+def _limited(value: torch.Tensor, agreed: torch.Tensor) -> torch.Tensor:
+    """``value`` ``(B, W)``, zero where it stands far beyond the values of the columns that showed the pattern (``agreed``)."""
+    # a value far beyond those of the columns that showed the pattern is a structure's (a rope's
+    # border or gap that stays on one column near the principal point): left in place (after a
+    # JPEG most columns' values are rounded away and those that showed it are the pattern;
+    # without one, the pattern is on every column, and its spread tells)
+    shown_level = torch.where(agreed, value.abs(), torch.nan).nanmedian(dim=1, keepdim=True).values
+    spread_level = 1.4826 * value.abs().median(dim=1, keepdim=True).values
+    limit = torch.maximum(_COLUMN_PATTERN_LIMIT * shown_level, _COLUMN_PATTERN_SPREAD_LIMIT * spread_level)
+    return torch.where(value.abs() <= limit, value, torch.zeros_like(value))
 
 
 def _middle_mean(blocks: torch.Tensor) -> torch.Tensor:
@@ -680,8 +785,13 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     device = means.device
     y = means if means.is_floating_point() else means.float()
     offsets = column_pattern(y, params=params)  # a sensor's column noise, where a frame shows it
+    # or its column gains, which column_pattern misses where the halves are lit unevenly
+    gains = column_gain(y, params=params)
+    gains[offsets.any(dim=1)] = 0
     if bool(offsets.any()):
         y = y - offsets[:, None, None, :]
+    if bool(gains.any()):
+        y = y / (1 + gains[:, None])
 
     response = _ridge_response(y, params)[:, 0]  # (B, Hb, W)
     laplace = torch.zeros_like(y[:, 0])
