@@ -22,8 +22,9 @@ Prints the detection rate (right: found within 3 px at 4000 px width) and false 
 wirenet's detector and the reference GCH, overall and by wire contrast, background, exposure and
 distractor; writes JSON ``{args, summary, frames: [...]}`` (``bench/results/real_texture.json``).
 ``--column-noise SD`` adds a sensor's column fixed-pattern noise before the JPEG (every raw pixel
-column offset by its own N(0, SD) grey levels, the same in both frames of a scene), which the
-walls otherwise lack. Pass ``--save DIR`` to keep the frames as PNG with a ``labels.csv`` (contract 4) for
+column offset by its own N(0, SD) grey levels, the same in both frames of a scene), and
+``--column-gain G`` two readout channels' gains (even and odd columns scaled by 1 + G and 1 - G),
+which the walls otherwise lack. Pass ``--save DIR`` to keep the frames as PNG with a ``labels.csv`` (contract 4) for
 ``wirenet detect`` and ``wirenet evaluate``.
 """
 
@@ -170,13 +171,15 @@ def _distract(rng: np.random.Generator, wall: np.ndarray, kind: str, avoid: floa
     return float(xc[height // 2])
 
 
-def render_scene(seed: int, scene: int, *, scale: float = 1.0,
-                 column_noise: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
+def render_scene(seed: int, scene: int, *, scale: float = 1.0, column_noise: float = 0.0,
+                 column_gain: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
     """One scene rendered with and without its wire (both ``(H, W)`` uint8, JPEG round-tripped) and its truth.
 
     ``column_noise``: the standard deviation, in grey levels, of a column offset added to every raw
     pixel column before the JPEG (a sensor's column fixed-pattern noise), drawn from a generator
-    of its own so that the scene is otherwise the same as without it.
+    of its own so that the scene is otherwise the same as without it. ``column_gain``: the even
+    and odd raw pixel columns scaled by ``1 + column_gain`` and ``1 - column_gain`` before the JPEG
+    (two readout channels' gains).
     """
     from wirenet.synth import add_wire, view_camera
 
@@ -211,7 +214,10 @@ def render_scene(seed: int, scene: int, *, scale: float = 1.0,
     frames = []
     for radiance in (with_wire, wall):
         sd = np.sqrt(np.maximum(radiance, 0) * shot * scale * scale + (read * scale) ** 2)
-        image = np.clip(np.rint(radiance + sd * noise + columns), 0, 255).astype(np.uint8)
+        signal = radiance + sd * noise + columns
+        if column_gain:
+            signal = signal * (1 + column_gain * (-1.0) ** np.arange(width, dtype=np.float32))
+        image = np.clip(np.rint(signal), 0, 255).astype(np.uint8)
         ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
             raise RuntimeError(f"JPEG encoding failed for scene {scene} of seed {seed}")
@@ -219,11 +225,11 @@ def render_scene(seed: int, scene: int, *, scale: float = 1.0,
     truth = {"seed": seed, "scene": scene, "view": view, "camera": camera.name, "x": x, "tilt": tilt,
              "background": background, "dark": bool(dark), "distractors": distractors, "distractor_x": distractor_x,
              "contrast": float(np.mean(np.abs(profile))), "noise": float(np.mean(sd)), "jpeg": quality,
-             "column_noise": column_noise}
+             "column_noise": column_noise, "column_gain": column_gain}
     return frames[0], frames[1], truth
 
 
-def one_scene(job: tuple[int, int, float, bool, str | None, dict]) -> list[dict]:
+def one_scene(job: tuple[int, int, float, float, float, bool, str | None, dict]) -> list[dict]:
     import torch
 
     from wirenet import reference
@@ -231,9 +237,9 @@ def one_scene(job: tuple[int, int, float, bool, str | None, dict]) -> list[dict]
     from wirenet.synth import view_camera
 
     torch.set_num_threads(1)
-    seed, scene, scale, column_noise, with_gch, save, overrides = job
+    seed, scene, scale, column_noise, column_gain, with_gch, save, overrides = job
     params = PlumbParams(**overrides)
-    wired, bare, truth = render_scene(seed, scene, scale=scale, column_noise=column_noise)
+    wired, bare, truth = render_scene(seed, scene, scale=scale, column_noise=column_noise, column_gain=column_gain)
     camera = view_camera(truth["view"], scale=scale)
     tolerance = 3 * camera.size[0] / 4000
     rows = []
@@ -313,6 +319,9 @@ def main() -> None:
     parser.add_argument("--column-noise", type=float, default=0.0, metavar="SD",
                         help="a sensor's column fixed-pattern noise: every raw pixel column offset by N(0, SD) "
                              "grey levels before the JPEG (default 0)")
+    parser.add_argument("--column-gain", type=float, default=0.0, metavar="G",
+                        help="two readout channels' gains: the even and odd raw pixel columns scaled by 1 + G and "
+                             "1 - G before the JPEG (default 0)")
     parser.add_argument("--no-gch", action="store_true", help="run wirenet's detector only")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--plumb", nargs="*", default=[], metavar="NAME=VALUE",
@@ -324,12 +333,14 @@ def main() -> None:
         parser.error("--scenes must be >= 1 and --scale in (0, 1]")
     if not (math.isfinite(args.column_noise) and args.column_noise >= 0):
         parser.error(f"--column-noise must be a finite standard deviation >= 0, got {args.column_noise}")
+    if not (math.isfinite(args.column_gain) and 0 <= args.column_gain < 1):
+        parser.error(f"--column-gain must be a gain difference in [0, 1), got {args.column_gain}")
     if args.save:
         for view in paper.VIEWS:
             (args.save / view).mkdir(parents=True, exist_ok=True)
     overrides = plumb_overrides(parser, args.plumb)
     methods = ["wirenet"] + ([] if args.no_gch else ["gch"])
-    jobs = [(args.seed, scene, args.scale, args.column_noise, not args.no_gch, str(args.save) if args.save else None,
+    jobs = [(args.seed, scene, args.scale, args.column_noise, args.column_gain, not args.no_gch, str(args.save) if args.save else None,
              overrides) for scene in range(args.scenes)]
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         rows = [row for pair in pool.map(one_scene, jobs) for row in pair]
@@ -341,6 +352,7 @@ def main() -> None:
                 writer.writerow([r["file"], f"{r['x']:.4f}" if r["has_wire"] else ""])
     summary = summarise(rows, methods)
     noise = f", column noise {args.column_noise:g} grey levels" if args.column_noise else ""
+    noise += f", odd and even columns' gains 1 -+ {args.column_gain:g}" if args.column_gain else ""
     print(f"seed {args.seed}, {args.scenes} scenes at {args.scale:g} x 4000 x 3000, each with and without its wire{noise}")
     print(f"{'group':<24} {'frames':>6} " + " ".join(f"{m + ' right %':>15} {m + ' wrong':>12}" for m in methods))
     for name, g in summary.items():
