@@ -12,10 +12,10 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _line_noise, _line_sum_look, _line_sums,
-                           _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain, column_pattern,
-                           detect_plumb,
-                           line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
+from wirenet import plumb as plumb_module
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _gains_fit_better, _line_noise, _line_sum_look,
+                           _line_sums, _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain,
+                           column_pattern, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
@@ -611,19 +611,21 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
 
 
 def _column_noise_scene(seed: int, sd: float, *, wire: bool, x_wire: float = 1400.0, tilt: float = 0.003,
-                        contrast: float = 12.0, gain: float = 0.0) -> tuple[np.ndarray, CameraModel]:
+                        contrast: float = 12.0, gain: float = 0.0,
+                        light: tuple[float, float] = (0.4, 1.8)) -> tuple[np.ndarray, CameraModel]:
     """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943.6), noise of 2 grey levels,
     every raw pixel column offset by N(0, ``sd``) before a JPEG of quality 92, and with ``wire`` a
     wire of ``contrast`` grey levels at ``x_wire``, tilted ``tilt``. With ``gain``, the wall is lit
-    from below (0.4 to 1.8 times as bright from the top row to the bottom one) and the even and odd
-    columns scaled by ``1 + gain`` and ``1 - gain`` (two readout channels' gains)."""
+    from below (``light``: from the top row to the bottom one, 0.4 to 1.8 times as bright by
+    default) and the even and odd columns scaled by ``1 + gain`` and ``1 - gain`` (two readout
+    channels' gains)."""
     camera = view_camera("LtoL", scale=0.5)
     width, height = camera.size
     rng = np.random.default_rng(seed)
     y, x = np.mgrid[:height, :width]
     wall = (50 + 15 * np.sin(x / 230.0 + seed) * np.cos(y / 190.0)).astype(np.float32)
     if gain:
-        wall = (wall * np.linspace(0.4, 1.8, height)[:, None]).astype(np.float32)
+        wall = (wall * np.linspace(*light, height)[:, None]).astype(np.float32)
     if wire:
         wall = add_wire(wall, camera, x_wire, contrast=contrast, tilt=tilt, width_px=0.23, psf_sigma=0.3)
     if gain:
@@ -644,7 +646,9 @@ def test_a_sensors_column_noise_is_not_a_wire(seed):
     bare, camera = _column_noise_scene(seed, 0.35, wire=False)
     left_in = detect_plumb(bare[None], camera, NO_COLUMN_PATTERN)[0]
     assert left_in.found and abs(left_in.x - 943) < 40, left_in  # what the pattern's removal is for
-    assert bool(column_pattern(row_blocks(torch.from_numpy(bare)[None, None])).any())
+    blocks = row_blocks(torch.from_numpy(bare)[None, None])
+    assert bool(column_pattern(blocks).any())
+    assert not bool(_gains_fit_better(blocks, torch.tensor([True]))[0])  # offsets, whatever the gains' check says
     assert not detect_plumb(bare[None], camera)[0].found
     wired, _ = _column_noise_scene(seed, 0.35, wire=True)
     found = detect_plumb(wired[None], camera)[0]
@@ -748,6 +752,25 @@ def test_a_sensors_column_gains_are_not_a_wire(seed):
     wired, _ = _column_noise_scene(seed, 0.0, wire=True, gain=0.01)
     found = detect_plumb(wired[None], camera)[0]
     assert found.found and abs(found.x - 1400.0) < 0.25, found
+
+
+@pytest.mark.parametrize("light, gain", [((0.9, 1.2), 0.03), ((0.8, 1.3), 0.05)])
+def test_a_strong_gain_pattern_that_shows_as_offsets_is_taken_off_as_gains(light, gain, monkeypatch):
+    # Lit nearly evenly and strong, two channels' gains pass column_pattern's test as well. Taken off
+    # as offsets (one value for both halves, the smaller), the brighter half's excess still sums to
+    # a line near the principal point; the halves' values agree relative to their levels, so they
+    # are taken off as gains.
+    bare, camera = _column_noise_scene(1, 0.0, wire=False, gain=gain, light=light)
+    blocks = row_blocks(torch.from_numpy(bare)[None, None])
+    assert bool(column_pattern(blocks).any()) and bool(column_gain(blocks).any())
+    assert bool(_gains_fit_better(blocks, torch.tensor([True]))[0])
+    assert not detect_plumb(bare[None], camera)[0].found
+    wired, _ = _column_noise_scene(1, 0.0, wire=True, gain=gain, light=light)
+    found = detect_plumb(wired[None], camera)[0]
+    assert found.found and abs(found.x - 1400.0) < 0.25, found
+    monkeypatch.setattr(plumb_module, "_gains_fit_better", lambda means, frames: torch.zeros_like(frames))
+    as_offsets = detect_plumb(bare[None], camera)[0]
+    assert as_offsets.found and abs(as_offsets.x - 943) < 40, as_offsets  # what the choice is for
 
 
 def test_a_plumb_wire_on_the_principal_point_is_kept_beside_column_gains():

@@ -88,6 +88,9 @@ _COLUMN_PATTERN_SPREAD_LIMIT = 4.5
 _COLUMN_GAIN_DARK = 2.0
 #: and finds a gain pattern in a stripe where the two halves agree in sign on this share of its columns.
 _COLUMN_GAIN_AGREEMENT = 0.7
+#: A frame in which both find a pattern is taken as gains where its halves' fine-scale values, relative
+#: to their columns' levels, disagree by less than this share of their disagreement in grey levels.
+_COLUMN_GAIN_FIT = 0.8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -323,12 +326,13 @@ class PlumbParams:
             such noise reach 7 stripes; with 0.35 grey levels of it before the JPEG, 35 or more;
             on the twin's 320 frames without a wire of ``bench/no_wire.py`` with 0.2 / 0.35 grey
             levels of it, 120 / 313 false detections without the check and 1 / 5 with it; where
-            no pattern is found, the answers are those without the check. Where no offsets are
-            found, each frame is checked for column gains as well (:func:`column_gain`: odd and
-            even readout channels, or every column, scaled by its own factor; its halves' offsets
-            differ where they are lit differently): the halves' Laplacians relative to each
-            column's level must agree in sign on 70 % of the columns of ``column_pattern_stripes``
-            stripes; where found, the blocks are divided by each half's gains. ``None``: neither.
+            no pattern is found, the answers are those without the check. Each frame is checked
+            for column gains as well (:func:`column_gain`: odd and even readout channels, or every
+            column, scaled by its own factor; its halves' offsets differ where they are lit
+            differently): the halves' Laplacians relative to each column's level must agree in
+            sign on 70 % of the columns of ``column_pattern_stripes`` stripes; where found and no
+            offsets are, or both are and the halves' values agree better relative to their levels
+            than in grey levels, the blocks are divided by each half's gains. ``None``: neither.
     """
 
     block_rows: int = 16
@@ -645,6 +649,11 @@ def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
         half keeps its own: where a JPEG rounded the pattern away over a stretch of one half's
         columns, the smaller of the two halves' values would leave the other's as a line.
 
+        The detector divides the gains out where :func:`column_pattern` finds no offsets, and
+        where it finds them too but the two halves' fine-scale values agree better relative to
+        their columns' levels than in grey levels (a strong gain pattern in a frame lit evenly
+        enough passes the offsets' test as well; an offset stays the same whatever the light).
+
     Example:
         >>> light = torch.linspace(40, 160, 200)[:, None]  # the top dark, the bottom lit
         >>> odd_even = 1 + 0.01 * (-1) ** torch.arange(800)  # odd and even columns' gains 1 -+ 0.01
@@ -681,6 +690,32 @@ def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
             gains[found] = torch.cat([upper[:, None].expand(-1, half, -1),
                                       lower[:, None].expand(-1, blocks - half, -1)], dim=1)
     return gains
+
+
+def _gains_fit_better(means: torch.Tensor, frames: torch.Tensor) -> torch.Tensor:
+    """Whether each of ``frames`` (``(B,)`` bool) of ``means`` ``(B, 1, Hb, W)`` holds a column pattern
+    that gains tell better than offsets: its two halves' fine-scale column values (the middle half
+    of each half's blocks less their 3-px Gaussian across x) agree more closely relative to each
+    column's level than in grey levels, by a margin (``_COLUMN_GAIN_FIT``). An offset is the same
+    in both halves whatever their light; a gain's grows with it."""
+    chosen = torch.zeros_like(frames)
+    y = means[frames, 0].detach()
+    y = y if y.dtype == torch.float64 else y.float()
+    half = y.shape[1] // 2
+    fine, relative = [], []
+    for part in (y[:, :half], y[:, half:]):
+        level = _middle_mean(part)
+        smooth = _gaussian_across(level, _COLUMN_PATTERN_SMOOTHING)
+        fine.append(level - smooth)
+        relative.append((level - smooth) / smooth.clamp_min(_COLUMN_GAIN_DARK))
+
+    def mismatch(upper: torch.Tensor, lower: torch.Tensor) -> torch.Tensor:  # (N,): median |u - v| / (|u| + |v|)
+        total = upper.abs() + lower.abs()
+        share = torch.where(total > 0, (upper - lower).abs() / torch.where(total > 0, total, 1), torch.nan)
+        return share.nanmedian(dim=1).values
+
+    chosen[frames] = mismatch(*relative) < _COLUMN_GAIN_FIT * mismatch(*fine)
+    return chosen
 
 
 def _relative(profile: torch.Tensor) -> torch.Tensor:
@@ -787,6 +822,9 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     offsets = column_pattern(y, params=params)  # a sensor's column noise, where a frame shows it
     # or its column gains, which column_pattern misses where the halves are lit unevenly
     gains = column_gain(y, params=params)
+    both = offsets.any(dim=1) & gains.flatten(1).any(dim=1)
+    if bool(both.any()):  # a strong gain pattern shows as offsets too: taken as what fits it
+        offsets[both & _gains_fit_better(y, both)] = 0
     gains[offsets.any(dim=1)] = 0
     if bool(offsets.any()):
         y = y - offsets[:, None, None, :]
