@@ -813,25 +813,6 @@ def test_column_gain_recovers_a_columns_gains(sd, noise, width, blocks, odd_even
         assert np.std(left) < bound, (np.std(left), sd, rows)
 
 
-def test_gradient_of_x_reaches_the_image_through_column_gains():
-    # Where gains are taken off, the blocks are divided by constants: x still moves with the pixels.
-    rng = np.random.default_rng(4)
-    height, width = 600, 800
-    path = 500 + 0.01 * (np.arange(height) - (height - 1) / 2)
-    line = 12 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
-    light = np.linspace(40, 160, height)[:, None]
-    pixels = (light + line) * (1 + 0.01 * (-1.0) ** np.arange(width)) + rng.normal(0, 1, (height, width))
-    image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
-    assert bool(column_gain(row_blocks(image.detach())).any())
-    out = plumb_line(image, None)
-    assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
-    out["x"].sum().backward()
-    grad = image.grad[0, 0]
-    assert torch.isfinite(grad).all()
-    middle = height // 2  # brightening the pixels right of the line there pulls it right
-    assert float(grad[middle - 20:middle + 20, 501:503].sum()) > 0 > float(grad[middle - 20:middle + 20, 498:500].sum())
-
-
 def test_column_pattern_options_are_checked():
     for bad in (0, 41, True, 2.5):
         with pytest.raises(ValueError, match="column_pattern_stripes"):
@@ -848,17 +829,24 @@ def test_column_pattern_options_are_checked():
             function(torch.rand(40, 300))
 
 
-def test_gradient_of_x_reaches_the_image_through_column_noise():
-    # Where a pattern is taken off, it is a constant to the gradient: x still moves with the pixels.
-    # The line is tilted 0.01, so that it crosses the columns (a line that stays on one pixel column
-    # over the whole height, in such a frame, is taken off with the pattern: see column_pattern).
+@pytest.mark.parametrize("pattern", ["offsets", "gains"])
+def test_gradient_of_x_reaches_the_image_through_a_column_pattern(pattern):
+    # Where a pattern is taken off, it is a constant to the gradient (offsets subtracted, gains
+    # divided out): x still moves with the pixels. The line is tilted 0.01, so that it crosses the
+    # columns (a line that stays on one pixel column over the whole height, in such a frame, is
+    # taken off with the pattern: see column_pattern).
     rng = np.random.default_rng(3)
     height, width = 600, 800
     path = 500 + 0.01 * (np.arange(height) - (height - 1) / 2)
     line = 12 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
-    pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width) + line
+    if pattern == "offsets":
+        pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width) + line
+    else:  # two readout channels' gains on a wall lit from below
+        light = np.linspace(40, 160, height)[:, None]
+        pixels = (light + line) * (1 + 0.01 * (-1.0) ** np.arange(width)) + rng.normal(0, 1, (height, width))
     image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
-    assert bool(column_pattern(row_blocks(image.detach())).any())
+    found = column_pattern if pattern == "offsets" else column_gain
+    assert bool(found(row_blocks(image.detach())).any())
     out = plumb_line(image, None)
     assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
     out["x"].sum().backward()
