@@ -633,7 +633,8 @@ def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
         ``(B, Hb, W)`` in ``means``' floating dtype, without gradients: ``g``, each block's gain
         less 1 (the blocks divided by ``1 + g`` have none; the top half's blocks share one value per
         column, the bottom half's another), zeros for a frame in which no pattern is found (and
-        for every frame when ``params.column_pattern_stripes`` is ``None``).
+        for every frame when ``params.column_pattern_stripes`` is ``None``; where no frame of the
+        batch shows one, a read-only view of one row of zeros).
 
     Notes:
         Each half's mean profile is divided by its 3-px Gaussian across x (its level; columns
@@ -665,9 +666,10 @@ def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
     check_image_batch(means, "means")
     batch, _, blocks, width = means.shape
     dtype = means.dtype if means.is_floating_point() else torch.float32
-    gains = torch.zeros(batch, blocks, width, dtype=dtype, device=means.device)
+    # no pattern: zeros as a view of one row, so that the check costs no 3 MB of zeros per frame
+    none = torch.zeros(batch, 1, width, dtype=dtype, device=means.device).expand(batch, blocks, width)
     if params.column_pattern_stripes is None or blocks < 2 or width < 3:
-        return gains
+        return none
     with torch.no_grad():
         y = means[:, 0].detach().to(dtype)
         half = blocks // 2
@@ -682,13 +684,15 @@ def column_gain(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
         share = (agreed[:, :stripes * step].reshape(batch, stripes, step).sum(dim=2)
                  / both[:, :stripes * step].reshape(batch, stripes, step).sum(dim=2).clamp_min(1))
         found = (share >= _COLUMN_GAIN_AGREEMENT).sum(dim=1) >= params.column_pattern_stripes
-        if bool(found.any()):
-            # each half its own gains: a JPEG keeps the pattern over a stretch of columns in one half
-            # and rounds it away in the other, and the smaller of the two would leave a line there
-            upper, lower = (_limited(_relative(_middle_mean(part[found])), agreed[found])
-                            for part in (y[:, :half], y[:, half:]))
-            gains[found] = torch.cat([upper[:, None].expand(-1, half, -1),
-                                      lower[:, None].expand(-1, blocks - half, -1)], dim=1)
+        if not bool(found.any()):
+            return none
+        gains = torch.zeros(batch, blocks, width, dtype=dtype, device=means.device)
+        # each half its own gains: a JPEG keeps the pattern over a stretch of columns in one half
+        # and rounds it away in the other, and the smaller of the two would leave a line there
+        upper, lower = (_limited(_relative(_middle_mean(part[found])), agreed[found])
+                        for part in (y[:, :half], y[:, half:]))
+        gains[found] = torch.cat([upper[:, None].expand(-1, half, -1),
+                                  lower[:, None].expand(-1, blocks - half, -1)], dim=1)
     return gains
 
 
@@ -822,14 +826,14 @@ def plumb_line_from_blocks(means: torch.Tensor, *, height: int, camera: CameraMo
     offsets = column_pattern(y, params=params)  # a sensor's column noise, where a frame shows it
     # or its column gains, which column_pattern misses where the halves are lit unevenly
     gains = column_gain(y, params=params)
-    both = offsets.any(dim=1) & gains.flatten(1).any(dim=1)
-    if bool(both.any()):  # a strong gain pattern shows as offsets too: taken as what fits it
-        offsets[both & _gains_fit_better(y, both)] = 0
-    gains[offsets.any(dim=1)] = 0
+    if bool(gains.any()):
+        both = offsets.any(dim=1) & gains.flatten(1).any(dim=1)
+        if bool(both.any()):  # a strong gain pattern shows as offsets too: taken as what fits it
+            offsets[both & _gains_fit_better(y, both)] = 0
+        gains = torch.where(offsets.any(dim=1)[:, None, None], torch.zeros_like(gains), gains)
+        y = y / (1 + gains[:, None])
     if bool(offsets.any()):
         y = y - offsets[:, None, None, :]
-    if bool(gains.any()):
-        y = y / (1 + gains[:, None])
 
     response = _ridge_response(y, params)[:, 0]  # (B, Hb, W)
     laplace = torch.zeros_like(y[:, 0])
