@@ -71,8 +71,8 @@ from wirenet.ops._checks import check_image_batch
 from wirenet.ops._native import native_available, native_module
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
-__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks", "line_sum_look",
-           "PlumbLineDetector", "detect_plumb"]
+__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks",
+           "line_sum_look", "PlumbLineDetector", "detect_plumb"]
 
 #: :func:`column_pattern` counts the stripes of the width in which a column pattern shows.
 _COLUMN_PATTERN_STRIPES = 40
@@ -730,7 +730,8 @@ def _relative(profile: torch.Tensor) -> torch.Tensor:
 
 
 def _pattern_shown(top: torch.Tensor, bottom: torch.Tensor, params: PlumbParams) -> tuple[torch.Tensor, torch.Tensor]:
-    """Whether the halves' Laplacians ``(B, W)`` agree on a column in enough stripes: ``found (B,)`` and ``agreed (B, W)``."""
+    """Whether the halves' Laplacians ``(B, W)`` agree on a column in enough stripes: ``found (B,)``
+    and ``agreed (B, W)``."""
     batch, width = top.shape
     # each half's own noise, over the columns that have any (not a stretch clipped to black)
     difference = torch.where((top != 0) | (bottom != 0), top - bottom, torch.nan)
@@ -755,7 +756,8 @@ def _pattern_value(upper: torch.Tensor, lower: torch.Tensor, agreed: torch.Tenso
 
 
 def _limited(value: torch.Tensor, agreed: torch.Tensor) -> torch.Tensor:
-    """``value`` ``(B, W)``, zero where it stands far beyond the values of the columns that showed the pattern (``agreed``)."""
+    """``value`` ``(B, W)``, zero where it stands far beyond the values of the columns that showed the
+    pattern (``agreed``)."""
     # a value far beyond those of the columns that showed the pattern is a structure's (a rope's
     # border or gap that stays on one column near the principal point): left in place (after a
     # JPEG most columns' values are rounded away and those that showed it are the pattern;
