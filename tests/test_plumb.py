@@ -845,8 +845,9 @@ def test_gradient_of_x_reaches_the_image_through_a_column_pattern(pattern):
         light = np.linspace(40, 160, height)[:, None]
         pixels = (light + line) * (1 + 0.01 * (-1.0) ** np.arange(width)) + rng.normal(0, 1, (height, width))
     image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
-    found = column_pattern if pattern == "offsets" else column_gain
-    assert bool(found(row_blocks(image.detach())).any())
+    blocks = row_blocks(image.detach())
+    assert bool(column_pattern(blocks).any()) == (pattern == "offsets")
+    assert pattern == "offsets" or bool(column_gain(blocks).any())  # found, and without offsets divided out
     out = plumb_line(image, None)
     assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
     out["x"].sum().backward()
