@@ -17,6 +17,7 @@ from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _gains_f
                            _line_sums, _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain,
                            column_pattern, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
+from wirenet.ops.impulse_pixels import fill_impulse_pixels, impulse_pixels
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
 
@@ -827,6 +828,82 @@ def test_column_pattern_options_are_checked():
     for function in (column_pattern, column_gain):
         with pytest.raises(ValueError, match="means"):
             function(torch.rand(40, 300))
+
+
+NO_HOT_PIXEL_CHECK = PlumbParams(hot_pixel_min=None)
+
+
+def _with_hot_pixels(image: torch.Tensor, share: float, seed: int) -> torch.Tensor:
+    """``image`` with a ``share`` of its pixels stuck at 255 or 0 (a third of them), through a JPEG of quality 92."""
+    pixels = image[0, 0].numpy().copy()
+    rng = np.random.default_rng(seed)
+    stuck = rng.random(pixels.shape) < share
+    pixels[stuck] = np.where(rng.random(int(stuck.sum())) < 2 / 3, 255, 0)
+    _, encoded = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    return torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3])
+def test_hot_and_dead_pixels_do_not_drown_a_faint_wire(seed):
+    # Each stuck pixel is a thin bump in its row block: 960 of them give the votes and the line
+    # sums a floor that a faint wire (the second look's case, no ridge point of its own) drowns in.
+    image = _with_hot_pixels(_faint_line(4.0, seed=seed), 0.002, seed + 50)
+    assert int(impulse_pixels(image, threshold=60).sum()) > 500
+    unrepaired = plumb_line(image, params=NO_HOT_PIXEL_CHECK)
+    assert not bool(unrepaired["found"][0])
+    out = plumb_line(image)
+    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400.3) < 0.25
+    assert float(out["z"][0]) > 2 * PlumbParams().z_min
+
+
+@settings(max_examples=examples(12))
+@given(batch=st.integers(1, 3), height=st.integers(24, 90), width=st.integers(400, 1300),
+       share=st.sampled_from([0.0, 0.0003, 0.003, 0.02]), level=st.integers(0, 255), noise=st.floats(0, 30),
+       seed=st.integers(0, 2**31 - 1))
+def test_row_blocks_repair_the_frames_that_show_stuck_pixels(batch, height, width, share, level, noise, seed):
+    rng = np.random.default_rng(seed)
+    pixels = np.clip(np.rint(level + rng.normal(0, noise, (batch, 1, height, width))), 0, 255)
+    stuck = rng.random(pixels.shape) < share
+    pixels[stuck] = rng.choice([0.0, 255.0], int(stuck.sum()))
+    image = torch.from_numpy(pixels.astype(np.uint8))
+    blocks = row_blocks(image)
+    assert torch.equal(row_blocks(image.float()), blocks)  # bytes or floats of the same values: the same blocks
+    block = _block_size(width, PlumbParams())
+    rows = image[:, :, :min(height, height // block * block + 1)]
+    plain = row_blocks(image, params=NO_HOT_PIXEL_CHECK)
+    repaired = row_blocks(fill_impulse_pixels(rows, threshold=60.0), params=NO_HOT_PIXEL_CHECK)
+    found = impulse_pixels(rows, threshold=60.0)
+    hot = found & (rows > torch.roll(rows, 1, dims=-2))  # above its neighbours, not below
+    for frame in range(batch):
+        # the documented rule: every 16th row from row 8 is checked; where 2 hot pixels are found
+        # there, the frame's hot pixels are replaced, and likewise its dead ones
+        sampled_hot = int(hot[frame, 0, 8:-1:16].sum())
+        sampled_dead = int((found & ~hot)[frame, 0, 8:-1:16].sum())
+        replaced = found[frame] & ((hot[frame] & (sampled_hot >= 2)) | (~hot[frame] & (sampled_dead >= 2)))
+        expected = torch.where(replaced, fill_impulse_pixels(rows[frame:frame + 1])[0], rows[frame].float())
+        assert torch.equal(blocks[frame], row_blocks(expected[None], params=NO_HOT_PIXEL_CHECK)[0]), \
+            (frame, sampled_hot, sampled_dead)
+        if not replaced.any():
+            assert torch.equal(blocks[frame], plain[frame])
+        elif torch.equal(replaced, found[frame]):
+            assert torch.equal(blocks[frame], repaired[frame])
+
+
+def test_row_blocks_gradient_through_stuck_pixels():
+    image = 100 + torch.rand(1, 1, 26, 40, dtype=torch.float64)  # 40 px wide: blocks of one row
+    image[0, 0, 8, 10:30:8] = 250.0  # on a checked row, so the frame is repaired
+    image[0, 0, 8, 14] = image[0, 0, 8, 22] = image[0, 0, 20, 33] = 0.0
+    image.requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda x: row_blocks(x), (image,))
+    grad, = torch.autograd.grad(row_blocks(image).sum(), image)
+    for row, column in ((8, 18), (20, 33)):  # a hot and a dead pixel: their neighbours above and below stand in
+        assert grad[0, 0, row, column] == 0 and grad[0, 0, row - 1, column] == grad[0, 0, row + 1, column] == 1.5
+
+
+def test_hot_pixel_option_is_checked():
+    for bad in (0, -1.0, float("nan"), float("inf"), True, "60"):
+        with pytest.raises(ValueError, match="hot_pixel_min"):
+            PlumbParams(hot_pixel_min=bad)
 
 
 @pytest.mark.parametrize("pattern", ["offsets", "gains"])

@@ -69,6 +69,7 @@ from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
 from wirenet.ops._native import native_available, native_module
+from wirenet.ops.impulse_pixels import _impulse_indices, _impulses_flat
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
 __all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks",
@@ -84,6 +85,9 @@ _COLUMN_PATTERN_SMOOTHING = 3.0
 #: sensor's are alike across the frame, a structure's stand out.
 _COLUMN_PATTERN_LIMIT = 4.0
 _COLUMN_PATTERN_SPREAD_LIMIT = 4.5
+#: :func:`row_blocks` looks for hot and dead pixels in every ``_IMPULSE_SAMPLE_STEP``-th row from
+#: ``_IMPULSE_SAMPLE_FIRST`` first and repairs the frames where it finds ``_IMPULSE_SAMPLE_MIN`` or more.
+_IMPULSE_SAMPLE_FIRST, _IMPULSE_SAMPLE_STEP, _IMPULSE_SAMPLE_MIN = 8, 16, 2
 #: :func:`column_gain` leaves out columns darker than this many grey levels (their relative values are noise).
 _COLUMN_GAIN_DARK = 2.0
 #: and finds a gain pattern in a stripe where the two halves agree in sign on this share of its columns.
@@ -333,6 +337,17 @@ class PlumbParams:
             sign on 70 % of the columns of ``column_pattern_stripes`` stripes; where found and no
             offsets are, or both are and the halves' values agree better relative to their levels
             than in grey levels, the blocks are divided by each half's gains. ``None``: neither.
+        hot_pixel_min: a sensor's hot and dead pixels (a pixel at least this many grey levels
+            above all eight neighbours, or below them: :func:`~wirenet.ops.impulse_pixels.impulse_pixels`)
+            are replaced by the mean of the pixels above and below before the rows are averaged
+            (:func:`row_blocks`). Each one is a thin bump in its row block, so thousands of them
+            vote all over the frame and drown a faint wire's votes. Only frames that show them
+            are repaired: every 16th row (from row 8) is checked first, and a frame's hot pixels
+            are replaced where 2 or more hot ones are found there, its dead ones likewise. A
+            frame of 4000 x 3000 px with fewer than about 30 is left as it is: the twin's wires
+            lost 1 of 125 to 600 (0.005 %), and checking every row costs more than the rest of
+            the detector. The twin's frames have none: their largest such step is 38 grey
+            levels, in session 3's glare. ``None``: no check.
     """
 
     block_rows: int = 16
@@ -375,6 +390,7 @@ class PlumbParams:
     votes_span_top_share: float = 0.95
     column_pattern_stripes: int | None = 12
     column_pattern_z: float = 4.0
+    hot_pixel_min: float | None = 60.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -419,6 +435,11 @@ class PlumbParams:
                              f"or None, got {stripes!r}")
         if not (math.isfinite(self.column_pattern_z) and self.column_pattern_z > 0):
             raise ValueError(f"column_pattern_z must be a finite z > 0, got {self.column_pattern_z!r}")
+        if self.hot_pixel_min is not None and (isinstance(self.hot_pixel_min, bool) or not (
+                isinstance(self.hot_pixel_min, (int, float)) and math.isfinite(self.hot_pixel_min)
+                and self.hot_pixel_min > 0)):
+            raise ValueError(f"hot_pixel_min must be a finite number of grey levels > 0 or None, "
+                             f"got {self.hot_pixel_min!r}")
 
 
 @lru_cache(maxsize=16)
@@ -521,6 +542,8 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
     Args:
         images: ``(B, 1, H, W)``, uint8 or floating.
 
+    Hot and dead pixels are replaced first, in the frames that show them (``params.hot_pixel_min``).
+
     Returns:
         ``(B, 1, H // block, W)`` float32 (floating input keeps its dtype and its gradients); the
         rows below the last whole block are dropped. For uint8 input the sums are exact integers,
@@ -538,14 +561,58 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
         raise ValueError(f"images of {width} x {height} are too small for the plumb-line detector")
     rows = images[:, :, :blocks * block].reshape(batch, 1, blocks, block, width)
     if images.is_floating_point():
-        return rows.mean(dim=3)
-    if images.dtype != torch.uint8:
-        return rows.float().mean(dim=3)
-    # integer sums row by row instead of a float copy of the whole image: 4x less memory traffic
-    total = rows[:, :, :, 0].to(torch.int16 if block <= 128 else torch.int32)
-    for r in range(1, block):
-        total += rows[:, :, :, r]
-    return total.float() / block
+        means = rows.mean(dim=3)
+    elif images.dtype != torch.uint8:
+        means = rows.float().mean(dim=3)
+    else:
+        # integer sums row by row instead of a float copy of the whole image: 4x less memory traffic
+        total = rows[:, :, :, 0].to(torch.int16 if block <= 128 else torch.int32)
+        for r in range(1, block):
+            total += rows[:, :, :, r]
+        means = total.float() / block
+    if params.hot_pixel_min is None:
+        return means
+    frames, change = _impulse_changes(images[:, :, :min(height, blocks * block + 1)], means.dtype, block, blocks,
+                                      params.hot_pixel_min)
+    if frames.numel() == 0:
+        return means
+    # the sums with the changes added, then divided: the blocks of the repaired image to the bit
+    sums = total[frames].to(means.dtype) if images.dtype == torch.uint8 else rows[frames].to(means.dtype).sum(dim=3)
+    return means.index_copy(0, frames, (sums + change) / block)
+
+
+def _impulse_changes(images: torch.Tensor, dtype: torch.dtype, block: int, blocks: int,
+                     threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """The frames that show hot or dead pixels, and what replacing them changes their blocks' sums by.
+
+    ``images`` holds the rows the ``blocks`` blocks average and, where there is one, the row below
+    them. Each impulse is replaced by the mean of the pixels above and below. Returns ``(F,)``
+    frame indices and ``(F, 1, blocks, W)`` changes.
+    """
+    values = images.detach()
+    batch, _, height, width = values.shape
+    first, step = _IMPULSE_SAMPLE_FIRST, _IMPULSE_SAMPLE_STEP
+    count = len(range(first, height - 1, step))
+    sample = [values[:, :, k::step][:, :, :count].contiguous().view(-1) for k in (first - 1, first, first + 1)]
+    found = torch.zeros((batch, count, width), dtype=torch.bool, device=values.device)
+    shown = torch.zeros(batch, dtype=torch.bool, device=values.device)
+    kinds = []
+    for kind in ("hot", "dead"):
+        _impulses_flat(*sample, threshold, kind, out=found.view(-1)[1:-1])
+        found[..., 0] = found[..., -1] = False  # compared with the neighbouring sampled row's pixels
+        kinds.append(found.view(batch, -1).sum(dim=1) >= _IMPULSE_SAMPLE_MIN)
+        shown |= kinds[-1]
+    frames = shown.nonzero()[:, 0]
+    change = torch.zeros((frames.numel(), 1, blocks, width), dtype=dtype, device=values.device)
+    for kind, kind_shown in zip(("hot", "dead"), kinds):
+        where = kind_shown[frames].nonzero()[:, 0]
+        if where.numel() == 0:
+            continue
+        b, r, c = _impulse_indices(values[frames[where]], threshold, kind)
+        above, below, centre = (images[frames[where][b], 0, r + k, c].to(dtype) for k in (-1, 1, 0))
+        change.index_put_((where[b], torch.zeros_like(b), r // block, c), (above + below) / 2 - centre,
+                          accumulate=True)
+    return frames, change
 
 
 def column_pattern(means: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> torch.Tensor:
