@@ -2,13 +2,15 @@
 
     python bench/plumb.py                                    # 4000 x 3000, sessions 1 and 3, 2 frames per cell
     python bench/plumb.py --sessions 3 --per-cell 4 --repeats 3
+    python bench/plumb.py --stuck-pixels 0.0005              # with hot and dead pixels to replace
 
 The frames are :func:`wirenet.synth.render_frame` of every view, JPEG round-tripped as the twin's
 files are, timed one session at a time on one torch thread (best of ``--repeats``, after one
 untimed run):
 
 - ``row_blocks``: the rows averaged in 16-row blocks (``wirenet detect`` runs this in its decode
-  workers);
+  workers), with the check for hot and dead pixels, which ``--stuck-pixels P`` gives a share P of
+  the pixels to replace (two thirds at 255, a third at 0, before the JPEG);
 - ``votes``: :func:`wirenet.plumb.plumb_line_from_blocks` with the second look off
   (``line_z_min=None``): ridge points, votes, and the checks of faint and sparse lines of votes;
 - ``second_look``: :func:`wirenet.plumb.line_sum_look` on the frames whose votes found no wire
@@ -46,12 +48,17 @@ from wirenet.plumb import PlumbParams, line_sum_look, plumb_line_from_blocks, ro
 from _timing import best_ms  # noqa: E402  (beside this script)
 
 
-def frames_of(session: int, *, per_cell: int, seed: int, scale: float) -> list[tuple[str, np.ndarray]]:
+def frames_of(session: int, *, per_cell: int, seed: int, scale: float,
+              stuck_pixels: float = 0.0) -> list[tuple[str, np.ndarray]]:
     """``per_cell`` frames of each view of ``session`` (with their wires), as decoded from JPEG files."""
     out = []
+    rng = np.random.default_rng([seed, session])
     for view in paper.VIEWS:
         for index in synth.frame_indices(session, per_cell=per_cell):
             image, _ = synth.render_frame(view, session, index, scale=scale, seed=seed)
+            if stuck_pixels:
+                stuck = rng.random(image.shape) < stuck_pixels
+                image[stuck] = np.where(rng.random(int(stuck.sum())) < 2 / 3, 255, 0)
             ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
             if not ok:
                 raise RuntimeError(f"JPEG encoding failed for {view} session {session} frame {index}")
@@ -70,17 +77,22 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=8128, help="the twin's seed")
     parser.add_argument("--scale", type=float, default=1.0, help="1.0: 4000 x 3000")
     parser.add_argument("--repeats", type=int, default=2)
+    parser.add_argument("--stuck-pixels", type=float, default=0.0, metavar="P",
+                        help="a share P of the pixels stuck, two thirds at 255 and a third at 0 (default 0)")
     parser.add_argument("--out", default=str(ROOT / "bench" / "results" / "plumb.json"))
     args = parser.parse_args()
     if args.per_cell < 1 or args.repeats < 1:
         parser.error("--per-cell and --repeats must be at least 1")
+    if not 0 <= args.stuck_pixels < 1:
+        parser.error(f"--stuck-pixels must be a share in [0, 1), got {args.stuck_pixels}")
     torch.set_num_threads(1)
     params = PlumbParams()
     votes_only = dataclasses.replace(params, line_z_min=None)
     records = []
     print(f"{'session':>7} {'stage':>12} {'frames':>6} {'ms/frame':>9}")
     for session in args.sessions:
-        frames = frames_of(session, per_cell=args.per_cell, seed=args.seed, scale=args.scale)
+        frames = frames_of(session, per_cell=args.per_cell, seed=args.seed, scale=args.scale,
+                           stuck_pixels=args.stuck_pixels)
         cameras = [synth.view_camera(view, scale=args.scale) for view, _ in frames]
         images = [torch.from_numpy(image)[None, None] for _, image in frames]
         height = frames[0][1].shape[0]

@@ -24,6 +24,7 @@ distractor; writes JSON ``{args, summary, frames: [...]}`` (``bench/results/real
 ``--column-noise SD`` adds a sensor's column fixed-pattern noise before the JPEG (every raw pixel
 column offset by its own N(0, SD) grey levels, the same in both frames of a scene), and
 ``--column-gain G`` two readout channels' gains (even and odd columns scaled by 1 + G and 1 - G),
+and ``--stuck-pixels P`` a share P of hot and dead pixels,
 which the walls otherwise lack. Pass ``--save DIR`` to keep the frames as PNG with a ``labels.csv`` (contract 4) for
 ``wirenet detect`` and ``wirenet evaluate``.
 """
@@ -172,14 +173,15 @@ def _distract(rng: np.random.Generator, wall: np.ndarray, kind: str, avoid: floa
 
 
 def render_scene(seed: int, scene: int, *, scale: float = 1.0, column_noise: float = 0.0,
-                 column_gain: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
+                 column_gain: float = 0.0, stuck_pixels: float = 0.0) -> tuple[np.ndarray, np.ndarray, dict]:
     """One scene rendered with and without its wire (both ``(H, W)`` uint8, JPEG round-tripped) and its truth.
 
     ``column_noise``: the standard deviation, in grey levels, of a column offset added to every raw
     pixel column before the JPEG (a sensor's column fixed-pattern noise), drawn from a generator
     of its own so that the scene is otherwise the same as without it. ``column_gain``: the even
     and odd raw pixel columns scaled by ``1 + column_gain`` and ``1 - column_gain`` before the JPEG
-    (two readout channels' gains).
+    (two readout channels' gains). ``stuck_pixels``: that share of the raw pixels stuck, two
+    thirds at 255 (hot) and a third at 0 (dead), at the same places in both frames.
     """
     from wirenet.synth import add_wire, view_camera
 
@@ -211,12 +213,17 @@ def render_scene(seed: int, scene: int, *, scale: float = 1.0, column_noise: flo
     quality = int(rng.integers(80, 96))
     noise = rng.standard_normal(shape).astype(np.float32)
     columns = (np.random.default_rng([seed, scene, 2]).standard_normal(width) * column_noise).astype(np.float32)
+    stuck_rng = np.random.default_rng([seed, scene, 3])
+    stuck = stuck_rng.random(shape) < stuck_pixels if stuck_pixels else None
+    stuck_values = np.where(stuck_rng.random(int(stuck.sum())) < 2 / 3, 255.0, 0.0) if stuck_pixels else None
     frames = []
     for radiance in (with_wire, wall):
         sd = np.sqrt(np.maximum(radiance, 0) * shot * scale * scale + (read * scale) ** 2)
         signal = radiance + sd * noise + columns
         if column_gain:
             signal = signal * (1 + column_gain * (-1.0) ** np.arange(width, dtype=np.float32))
+        if stuck_pixels:
+            signal[stuck] = stuck_values
         image = np.clip(np.rint(signal), 0, 255).astype(np.uint8)
         ok, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
         if not ok:
@@ -225,11 +232,11 @@ def render_scene(seed: int, scene: int, *, scale: float = 1.0, column_noise: flo
     truth = {"seed": seed, "scene": scene, "view": view, "camera": camera.name, "x": x, "tilt": tilt,
              "background": background, "dark": bool(dark), "distractors": distractors, "distractor_x": distractor_x,
              "contrast": float(np.mean(np.abs(profile))), "noise": float(np.mean(sd)), "jpeg": quality,
-             "column_noise": column_noise, "column_gain": column_gain}
+             "column_noise": column_noise, "column_gain": column_gain, "stuck_pixels": stuck_pixels}
     return frames[0], frames[1], truth
 
 
-def one_scene(job: tuple[int, int, float, float, float, bool, str | None, dict]) -> list[dict]:
+def one_scene(job: tuple[int, int, float, float, float, float, bool, str | None, dict]) -> list[dict]:
     import torch
 
     from wirenet import reference
@@ -237,9 +244,10 @@ def one_scene(job: tuple[int, int, float, float, float, bool, str | None, dict])
     from wirenet.synth import view_camera
 
     torch.set_num_threads(1)
-    seed, scene, scale, column_noise, column_gain, with_gch, save, overrides = job
+    seed, scene, scale, column_noise, column_gain, stuck_pixels, with_gch, save, overrides = job
     params = PlumbParams(**overrides)
-    wired, bare, truth = render_scene(seed, scene, scale=scale, column_noise=column_noise, column_gain=column_gain)
+    wired, bare, truth = render_scene(seed, scene, scale=scale, column_noise=column_noise, column_gain=column_gain,
+                                      stuck_pixels=stuck_pixels)
     camera = view_camera(truth["view"], scale=scale)
     tolerance = 3 * camera.size[0] / 4000
     rows = []
@@ -322,6 +330,9 @@ def main() -> None:
     parser.add_argument("--column-gain", type=float, default=0.0, metavar="G",
                         help="two readout channels' gains: the even and odd raw pixel columns scaled by 1 + G and "
                              "1 - G before the JPEG (default 0)")
+    parser.add_argument("--stuck-pixels", type=float, default=0.0, metavar="P",
+                        help="a share P of the raw pixels stuck before the JPEG, two thirds at 255 (hot) and a "
+                             "third at 0 (dead) (default 0)")
     parser.add_argument("--no-gch", action="store_true", help="run wirenet's detector only")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--plumb", nargs="*", default=[], metavar="NAME=VALUE",
@@ -335,13 +346,15 @@ def main() -> None:
         parser.error(f"--column-noise must be a finite standard deviation >= 0, got {args.column_noise}")
     if not (math.isfinite(args.column_gain) and 0 <= args.column_gain < 1):
         parser.error(f"--column-gain must be a gain difference in [0, 1), got {args.column_gain}")
+    if not 0 <= args.stuck_pixels < 1:
+        parser.error(f"--stuck-pixels must be a share in [0, 1), got {args.stuck_pixels}")
     if args.save:
         for view in paper.VIEWS:
             (args.save / view).mkdir(parents=True, exist_ok=True)
     overrides = plumb_overrides(parser, args.plumb)
     methods = ["wirenet"] + ([] if args.no_gch else ["gch"])
-    jobs = [(args.seed, scene, args.scale, args.column_noise, args.column_gain, not args.no_gch, str(args.save) if args.save else None,
-             overrides) for scene in range(args.scenes)]
+    jobs = [(args.seed, scene, args.scale, args.column_noise, args.column_gain, args.stuck_pixels, not args.no_gch,
+             str(args.save) if args.save else None, overrides) for scene in range(args.scenes)]
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         rows = [row for pair in pool.map(one_scene, jobs) for row in pair]
     if args.save:
@@ -353,6 +366,7 @@ def main() -> None:
     summary = summarise(rows, methods)
     noise = f", column noise {args.column_noise:g} grey levels" if args.column_noise else ""
     noise += f", odd and even columns' gains 1 -+ {args.column_gain:g}" if args.column_gain else ""
+    noise += f", {args.stuck_pixels:g} of the pixels stuck" if args.stuck_pixels else ""
     print(f"seed {args.seed}, {args.scenes} scenes at {args.scale:g} x 4000 x 3000, each with and without its wire{noise}")
     print(f"{'group':<24} {'frames':>6} " + " ".join(f"{m + ' right %':>15} {m + ' wrong':>12}" for m in methods))
     for name, g in summary.items():

@@ -10,7 +10,7 @@ as a JPEG again (quality 92, as the twin's own; ``jpeg:Q`` encodes it at quality
 - ``defocus:S``: a Gaussian blur of S px (a wire out of focus);
 - ``motion:N``: an N-px box blur across x (the camera moving sideways during the exposure);
 - ``row-noise:SD``: every row offset by N(0, SD) grey levels;
-- ``hot:P``: a share P of the pixels stuck at 255;
+- ``hot:P``, ``dead:P``: a share P of the pixels stuck at 255, or at 0;
 - ``defect:A``, ``defect-centre:A``: one raw pixel column A grey levels brighter, anywhere, or
   within 40 px of the frame's middle (near the principal point, where a column is a plumb line);
 - ``odd-even:G``: the even and odd columns scaled by 1 + G and 1 - G;
@@ -36,9 +36,10 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from wirenet import metrics  # noqa: E402  (after the path set-up, so the checkout is used)
+from real_texture import plumb_overrides  # noqa: E402  (bench/, beside this script)
 
-EFFECTS = ("none", "defocus", "motion", "row-noise", "hot", "defect", "defect-centre", "odd-even", "column-gain",
-           "gamma", "jpeg")
+EFFECTS = ("none", "defocus", "motion", "row-noise", "hot", "dead", "defect", "defect-centre", "odd-even",
+           "column-gain", "gamma", "jpeg")
 
 
 def parse_effect(item: str) -> tuple[str, float]:
@@ -66,8 +67,8 @@ def apply_effect(image: np.ndarray, name: str, amount: float, rng: np.random.Gen
         pixels = cv2.blur(pixels, (int(amount), 1))
     elif name == "row-noise":
         pixels += rng.normal(0.0, amount, (height, 1)).astype(np.float32)
-    elif name == "hot":
-        pixels[rng.random(pixels.shape) < amount] = 255
+    elif name in ("hot", "dead"):
+        pixels[rng.random(pixels.shape) < amount] = 255 if name == "hot" else 0
     elif name in ("defect", "defect-centre"):
         x = int(rng.integers(width)) if name == "defect" else width // 2 + int(rng.integers(-40, 41))
         pixels[:, x] += amount
@@ -85,20 +86,20 @@ def apply_effect(image: np.ndarray, name: str, amount: float, rng: np.random.Gen
     return cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE)
 
 
-def one_frame(job: tuple[str, float | None, str, float, int]) -> dict:
+def one_frame(job: tuple[str, float | None, str, float, int, dict]) -> dict:
     import torch
 
     from wirenet import paper
     from wirenet.camera import CameraModel
     from wirenet.data import infer_view, read_gray
-    from wirenet.plumb import detect_plumb
+    from wirenet.plumb import PlumbParams, detect_plumb
 
     torch.set_num_threads(1)
-    path, x, name, amount, seed = job
+    path, x, name, amount, seed, overrides = job
     image = apply_effect(read_gray(Path(path)), name, amount, np.random.default_rng(seed))
     view = infer_view(Path(path)) or "RtoR"  # as wirenet detect: from the folder, else RtoR
     camera = CameraModel.preset(paper.VIEW_CAMERA[view]).for_image(image.shape[1], image.shape[0])
-    detection, = detect_plumb(torch.from_numpy(image)[None], camera)
+    detection, = detect_plumb(torch.from_numpy(image)[None], camera, PlumbParams(**overrides))
     if x is None:
         outcome = "false detection" if detection.found else "right"
     elif not detection.found:
@@ -116,12 +117,15 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=1, help="take every N-th labelled frame (default 1: all)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the effects' draws (frame k draws seed + k)")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--plumb", nargs="*", default=[], metavar="NAME=VALUE",
+                        help="override fields of wirenet.plumb.PlumbParams, e.g. hot_pixel_min=None")
     parser.add_argument("--out", type=Path, default=ROOT / "bench" / "results" / "sensor_effects.json")
     args = parser.parse_args()
     try:
         effects = [parse_effect(item) for item in args.effects]
     except ValueError as error:
         parser.error(str(error))
+    overrides = plumb_overrides(parser, args.plumb)
     if args.every < 1:
         parser.error(f"--every must be >= 1, got {args.every}")
     labels = []
@@ -134,7 +138,7 @@ def main() -> None:
     summary, frames = {}, {}
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         for item, (name, amount) in zip(args.effects, effects):
-            jobs = [(str(folder / label.file), label.x, name, amount, args.seed + k)
+            jobs = [(str(folder / label.file), label.x, name, amount, args.seed + k, overrides)
                     for k, (folder, label) in enumerate(labels)]
             rows = list(pool.map(one_frame, jobs))
             counts = {kind: sum(1 for r in rows if r["outcome"] == kind and r["x"] is not None)
