@@ -345,9 +345,10 @@ class PlumbParams:
             are repaired: every 16th row (from row 8) is checked first, and a frame's hot pixels
             are replaced where 2 or more hot ones are found there, its dead ones likewise. A
             frame of 4000 x 3000 px with fewer than about 30 is left as it is: the twin's wires
-            lost 1 of 125 to 600 (0.005 %), and checking every row costs more than the rest of
-            the detector. The twin's frames have none: their largest such step is 38 grey
-            levels, in session 3's glare. ``None``: no check.
+            lost 1 of 125 to 600 (0.005 %), and checking every row costs about 14 ms per kind
+            at 4000 x 3000 on one thread, against 1.5-2.5 ms for the rows checked first. The
+            twin's frames have none: their largest such step is 38 grey levels, in session 3's
+            glare. ``None``: no check (docs/detector.md, "Hot and dead pixels").
     """
 
     block_rows: int = 16
@@ -608,8 +609,9 @@ def _impulse_changes(images: torch.Tensor, dtype: torch.dtype, block: int, block
         where = kind_shown[frames].nonzero()[:, 0]
         if where.numel() == 0:
             continue
-        b, r, c = _impulse_indices(values[frames[where]], threshold, kind)
-        above, below, centre = (images[frames[where][b], 0, r + k, c].to(dtype) for k in (-1, 1, 0))
+        chosen = frames[where]
+        b, r, c = _impulse_indices(values if chosen.numel() == batch else values[chosen], threshold, kind)
+        above, below, centre = (images[chosen[b], 0, r + k, c].to(dtype) for k in (-1, 1, 0))
         change.index_put_((where[b], torch.zeros_like(b), r // block, c), (above + below) / 2 - centre,
                           accumulate=True)
     return frames, change
