@@ -11,6 +11,9 @@ as a JPEG again (quality 92, as the twin's own; ``jpeg:Q`` encodes it at quality
 - ``motion:N``: an N-px box blur across x (the camera moving sideways during the exposure);
 - ``row-noise:SD``: every row offset by N(0, SD) grey levels;
 - ``hot:P``, ``dead:P``: a share P of the pixels stuck at 255, or at 0;
+- ``mosaic``, ``mosaic-hot:P``: the frame seen through a colour camera's Bayer mosaic, as a grey
+  scene: sampled on RGGB sites (with a share P of them stuck at 255), demosaiced bilinearly and
+  taken back to grey (``cv2.cvtColor``), so that a stuck site spreads over its 3 x 3 neighbours;
 - ``defect:A``, ``defect-centre:A``: one raw pixel column A grey levels brighter, anywhere, or
   within 40 px of the frame's middle (near the principal point, where a column is a plumb line);
 - ``odd-even:G``: the even and odd columns scaled by 1 + G and 1 - G;
@@ -38,8 +41,8 @@ sys.path.insert(0, str(ROOT))
 from wirenet import metrics  # noqa: E402  (after the path set-up, so the checkout is used)
 from real_texture import plumb_overrides  # noqa: E402  (bench/, beside this script)
 
-EFFECTS = ("none", "defocus", "motion", "row-noise", "hot", "dead", "defect", "defect-centre", "odd-even",
-           "column-gain", "gamma", "jpeg")
+EFFECTS = ("none", "defocus", "motion", "row-noise", "hot", "dead", "mosaic", "mosaic-hot", "defect",
+           "defect-centre", "odd-even", "column-gain", "gamma", "jpeg")
 
 
 def parse_effect(item: str) -> tuple[str, float]:
@@ -50,7 +53,7 @@ def parse_effect(item: str) -> tuple[str, float]:
         amount = float(value) if value else 0.0
     except ValueError:
         raise ValueError(f"--effects {item!r}: {value!r} is not a number") from None
-    if name != "none" and not (np.isfinite(amount) and amount > 0):
+    if name not in ("none", "mosaic") and not (np.isfinite(amount) and amount > 0):
         raise ValueError(f"--effects {item!r}: {name} needs a value > 0, e.g. {name}:1")
     return name, amount
 
@@ -69,6 +72,12 @@ def apply_effect(image: np.ndarray, name: str, amount: float, rng: np.random.Gen
         pixels += rng.normal(0.0, amount, (height, 1)).astype(np.float32)
     elif name in ("hot", "dead"):
         pixels[rng.random(pixels.shape) < amount] = 255 if name == "hot" else 0
+    elif name in ("mosaic", "mosaic-hot"):
+        sites = np.clip(np.rint(pixels), 0, 255).astype(np.uint8)
+        if name == "mosaic-hot":
+            sites[rng.random(sites.shape) < amount] = 255
+        colour = cv2.cvtColor(sites, cv2.COLOR_BayerBG2BGR)  # OpenCV's BG names the RGGB layout
+        pixels = cv2.cvtColor(colour, cv2.COLOR_BGR2GRAY).astype(np.float32)
     elif name in ("defect", "defect-centre"):
         x = int(rng.integers(width)) if name == "defect" else width // 2 + int(rng.integers(-40, 41))
         pixels[:, x] += amount
