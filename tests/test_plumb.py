@@ -17,7 +17,7 @@ from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _gains_f
                            _line_sums, _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain,
                            column_pattern, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
 from wirenet.camera import CameraModel
-from wirenet.ops.impulse_pixels import fill_impulse_pixels, impulse_pixels
+from wirenet.ops.impulse_pixels import fill_impulse_pixels, impulse_pixels, impulse_spots
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
 
@@ -830,7 +830,7 @@ def test_column_pattern_options_are_checked():
             function(torch.rand(40, 300))
 
 
-NO_HOT_PIXEL_CHECK = PlumbParams(hot_pixel_min=None)
+NO_HOT_PIXEL_CHECK = PlumbParams(hot_pixel_min=None, hot_spot_min=None)
 
 
 def _with_hot_pixels(image: torch.Tensor, share: float, seed: int) -> torch.Tensor:
@@ -858,35 +858,36 @@ def test_hot_and_dead_pixels_do_not_drown_a_faint_wire(seed):
 
 @settings(max_examples=examples(12))
 @given(batch=st.integers(1, 3), height=st.integers(24, 90), width=st.integers(400, 1300),
-       share=st.sampled_from([0.0, 0.0003, 0.003, 0.02]), level=st.integers(0, 255), noise=st.floats(0, 30),
-       seed=st.integers(0, 2**31 - 1))
-def test_row_blocks_repair_the_frames_that_show_stuck_pixels(batch, height, width, share, level, noise, seed):
+       share=st.sampled_from([0.0, 0.0003, 0.003, 0.02]), spots=st.sampled_from([0, 2, 30]),
+       level=st.integers(0, 255), noise=st.floats(0, 30), seed=st.integers(0, 2**31 - 1))
+def test_row_blocks_repair_the_frames_that_show_stuck_pixels(batch, height, width, share, spots, level, noise, seed):
     rng = np.random.default_rng(seed)
-    pixels = np.clip(np.rint(level + rng.normal(0, noise, (batch, 1, height, width))), 0, 255)
+    pixels = level + rng.normal(0, noise, (batch, 1, height, width))
     stuck = rng.random(pixels.shape) < share
     pixels[stuck] = rng.choice([0.0, 255.0], int(stuck.sum()))
-    image = torch.from_numpy(pixels.astype(np.uint8))
+    for _ in range(spots):  # stuck sites of a colour camera's mosaic, demosaiced: 3 x 3 spots
+        b, y, x = rng.integers(batch), rng.integers(2, height - 2), rng.integers(2, width - 2)
+        step = rng.choice([-1, 1]) * rng.uniform(60, 200)
+        pixels[b, 0, y - 1:y + 2, x - 1:x + 2] += step / 4
+        pixels[b, 0, y, x] += 3 * step / 4
+    image = torch.from_numpy(np.clip(np.rint(pixels), 0, 255).astype(np.uint8))
     blocks = row_blocks(image)
     assert torch.equal(row_blocks(image.float()), blocks)  # bytes or floats of the same values: the same blocks
     block = _block_size(width, PlumbParams())
-    rows = image[:, :, :min(height, height // block * block + 1)]
+    rows = image[:, :, :min(height, height // block * block + 3)]
     plain = row_blocks(image, params=NO_HOT_PIXEL_CHECK)
-    repaired = row_blocks(fill_impulse_pixels(rows, threshold=60.0), params=NO_HOT_PIXEL_CHECK)
-    found = impulse_pixels(rows, threshold=60.0)
-    hot = found & (rows > torch.roll(rows, 1, dims=-2))  # above its neighbours, not below
+    found = impulse_pixels(rows, threshold=60.0) | impulse_spots(rows, threshold=30.0, spread=3.0)
     for frame in range(batch):
-        # the documented rule: every 16th row from row 8 is checked; where 2 hot pixels are found
-        # there, the frame's hot pixels are replaced, and likewise its dead ones
-        sampled_hot = int(hot[frame, 0, 8:-1:16].sum())
-        sampled_dead = int((found & ~hot)[frame, 0, 8:-1:16].sum())
-        replaced = found[frame] & ((hot[frame] & (sampled_hot >= 2)) | (~hot[frame] & (sampled_dead >= 2)))
-        expected = torch.where(replaced, fill_impulse_pixels(rows[frame:frame + 1])[0], rows[frame].float())
-        assert torch.equal(blocks[frame], row_blocks(expected[None], params=NO_HOT_PIXEL_CHECK)[0]), \
-            (frame, sampled_hot, sampled_dead)
-        if not replaced.any():
-            assert torch.equal(blocks[frame], plain[frame])
-        elif torch.equal(replaced, found[frame]):
-            assert torch.equal(blocks[frame], repaired[frame])
+        # the documented rule: every 16th row from row 8 is checked; where 2 or more stuck pixels or
+        # spots are found there, the frame is filled, as fill_impulse_pixels fills it
+        sampled = int(found[frame, 0, 8:rows.shape[2] - 1:16].sum())
+        if sampled >= 2:
+            filled = fill_impulse_pixels(rows[frame:frame + 1])
+            expected = row_blocks(torch.cat([filled, image[frame:frame + 1, :, rows.shape[2]:].float()], dim=2),
+                                  params=NO_HOT_PIXEL_CHECK)[0]
+        else:
+            expected = plain[frame]
+        assert torch.equal(blocks[frame], expected), (frame, sampled)
 
 
 def test_row_blocks_gradient_through_stuck_pixels():
@@ -895,15 +896,21 @@ def test_row_blocks_gradient_through_stuck_pixels():
     image[0, 0, 8, 14] = image[0, 0, 8, 22] = image[0, 0, 20, 33] = 0.0
     image.requires_grad_(True)
     assert torch.autograd.gradcheck(lambda x: row_blocks(x), (image,))
-    grad, = torch.autograd.grad(row_blocks(image).sum(), image)
+    singles = PlumbParams(hot_spot_min=None)
+    assert torch.autograd.gradcheck(lambda x: row_blocks(x, params=singles), (image,))
+    grad, = torch.autograd.grad(row_blocks(image, params=singles).sum(), image)
     for row, column in ((8, 18), (20, 33)):  # a hot and a dead pixel: their neighbours above and below stand in
         assert grad[0, 0, row, column] == 0 and grad[0, 0, row - 1, column] == grad[0, 0, row + 1, column] == 1.5
+    grad, = torch.autograd.grad(row_blocks(image).sum(), image)  # as spots: 3 x 3 from two rows out
+    assert (grad[0, 0, 7:10, 17:20] == 0).all() and grad[0, 0, 6, 18] == grad[0, 0, 10, 18] == 2.5
 
 
 def test_hot_pixel_option_is_checked():
     for bad in (0, -1.0, float("nan"), float("inf"), True, "60"):
         with pytest.raises(ValueError, match="hot_pixel_min"):
             PlumbParams(hot_pixel_min=bad)
+        with pytest.raises(ValueError, match="hot_spot_min"):
+            PlumbParams(hot_spot_min=bad)
 
 
 @pytest.mark.parametrize("pattern", ["offsets", "gains"])

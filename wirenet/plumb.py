@@ -14,7 +14,8 @@ What the paper's methods could not use, and this detector does:
   over the whole height sums like a faint wire, and near the principal point it is a straight
   plumb line; where a frame shows such an offset on columns across its width
   (:func:`column_pattern`), or a gain of its own on every column (:func:`column_gain`: two
-  readout channels for the odd and even columns), it is taken off the blocks first.
+  readout channels for the odd and even columns), it is taken off the blocks first. A sensor's
+  hot and dead pixels, which would give thin bumps all over the blocks, are filled in before.
 - **Contrast-free votes.** Each answer is measured in units of the frame's own noise and
   saturated (``tanh``), so neither a dark session nor one strong distractor dominates.
 - **No remapping.** Ridge points are found in the raw (distorted) frame and only their
@@ -69,7 +70,7 @@ from wirenet.camera import CameraModel
 from wirenet.detection import Detection
 from wirenet.ops._checks import check_image_batch
 from wirenet.ops._native import native_available, native_module
-from wirenet.ops.impulse_pixels import _impulse_indices, _impulses_flat
+from wirenet.ops.impulse_pixels import _fill_values, _find
 from wirenet.ops.thin_ridge import KERNEL_TAPS, thin_ridge
 
 __all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks",
@@ -88,6 +89,9 @@ _COLUMN_PATTERN_SPREAD_LIMIT = 4.5
 #: :func:`row_blocks` looks for hot and dead pixels in every ``_IMPULSE_SAMPLE_STEP``-th row from
 #: ``_IMPULSE_SAMPLE_FIRST`` first and repairs the frames where it finds ``_IMPULSE_SAMPLE_MIN`` or more.
 _IMPULSE_SAMPLE_FIRST, _IMPULSE_SAMPLE_STEP, _IMPULSE_SAMPLE_MIN = 8, 16, 2
+#: :func:`row_blocks` takes a spot for a stuck site of a colour camera's mosaic where its centre stands
+#: out by this many times the range of the ring two pixels out (``PlumbParams.hot_spot_min``).
+_HOT_SPOT_SPREAD = 3.0
 #: :func:`column_gain` leaves out columns darker than this many grey levels (their relative values are noise).
 _COLUMN_GAIN_DARK = 2.0
 #: and finds a gain pattern in a stripe where the two halves agree in sign on this share of its columns.
@@ -337,18 +341,21 @@ class PlumbParams:
             sign on 70 % of the columns of ``column_pattern_stripes`` stripes; where found and no
             offsets are, or both are and the halves' values agree better relative to their levels
             than in grey levels, the blocks are divided by each half's gains. ``None``: neither.
-        hot_pixel_min: a sensor's hot and dead pixels (a pixel at least this many grey levels
-            above all eight neighbours, or below them: :func:`~wirenet.ops.impulse_pixels.impulse_pixels`)
-            are replaced by the mean of the pixels above and below before the rows are averaged
-            (:func:`row_blocks`). Each one is a thin bump in its row block, so thousands of them
-            vote all over the frame and drown a faint wire's votes. Only frames that show them
-            are repaired: every 16th row (from row 8) is checked first, and a frame's hot pixels
-            are replaced where 2 or more hot ones are found there, its dead ones likewise. A
-            frame of 4000 x 3000 px with fewer than about 30 is left as it is: the twin's wires
-            lost 1 of 125 to 600 (0.005 %), and checking every row costs about 14 ms per kind
-            at 4000 x 3000 on one thread, against 1.5-2.5 ms for the rows checked first. The
-            twin's frames have none: their largest such step is 38 grey levels, in session 3's
-            glare. ``None``: no check (docs/detector.md, "Hot and dead pixels").
+        hot_pixel_min, hot_spot_min: a sensor's hot and dead pixels are filled in before the
+            rows are averaged (:func:`row_blocks`): a pixel at least ``hot_pixel_min`` grey
+            levels above all eight neighbours, or below them
+            (:func:`~wirenet.ops.impulse_pixels.impulse_pixels`), takes the mean of the pixels
+            above and below; a spot up to 3 px across, as a colour camera's demosaicing leaves a
+            stuck site of its mosaic (a centre at least ``hot_spot_min`` above, or below, every
+            pixel of the ring two pixels out, and 3 times that ring's range:
+            :func:`~wirenet.ops.impulse_pixels.impulse_spots`), takes the line between the
+            pixels two rows above and two below in each of its columns. Each stuck pixel is a
+            thin bump in its row block, so thousands of them vote all over the frame and drown a
+            faint wire's votes. Only frames that show them are filled: every 16th row (from row
+            8) is checked first, and a frame where 2 or more are found there is filled (fewer
+            than about 30 in a 4000 x 3000 frame are left: the twin's wires lost 1 of 125 to
+            600). The 1,024 twin frames measured have none. ``None`` turns a test off
+            (docs/detector.md, "Hot and dead pixels").
     """
 
     block_rows: int = 16
@@ -392,6 +399,7 @@ class PlumbParams:
     column_pattern_stripes: int | None = 12
     column_pattern_z: float = 4.0
     hot_pixel_min: float | None = 60.0
+    hot_spot_min: float | None = 30.0
 
     def __post_init__(self) -> None:
         if not 0 <= self.halo <= 1:
@@ -441,6 +449,11 @@ class PlumbParams:
                 and self.hot_pixel_min > 0)):
             raise ValueError(f"hot_pixel_min must be a finite number of grey levels > 0 or None, "
                              f"got {self.hot_pixel_min!r}")
+        if self.hot_spot_min is not None and (isinstance(self.hot_spot_min, bool) or not (
+                isinstance(self.hot_spot_min, (int, float)) and math.isfinite(self.hot_spot_min)
+                and self.hot_spot_min > 0)):
+            raise ValueError(f"hot_spot_min must be a finite number of grey levels > 0 or None, "
+                             f"got {self.hot_spot_min!r}")
 
 
 @lru_cache(maxsize=16)
@@ -543,7 +556,8 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
     Args:
         images: ``(B, 1, H, W)``, uint8 or floating.
 
-    Hot and dead pixels are replaced first, in the frames that show them (``params.hot_pixel_min``).
+    Hot and dead pixels and spots are filled in first, in the frames that show them
+    (``params.hot_pixel_min``, ``params.hot_spot_min``).
 
     Returns:
         ``(B, 1, H // block, W)`` float32 (floating input keeps its dtype and its gradients); the
@@ -571,10 +585,11 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
         for r in range(1, block):
             total += rows[:, :, :, r]
         means = total.float() / block
-    if params.hot_pixel_min is None:
+    if params.hot_pixel_min is None and params.hot_spot_min is None:
         return means
-    frames, change = _impulse_changes(images[:, :, :min(height, blocks * block + 1)], means.dtype, block, blocks,
-                                      params.hot_pixel_min)
+    # spots centred up to row blocks * block change the last block's rows: their test reads 2 rows below
+    frames, change = _impulse_changes(images[:, :, :min(height, blocks * block + 3)], means.dtype, block, blocks,
+                                      params)
     if frames.numel() == 0:
         return means
     # the sums with the changes added, then divided: the blocks of the repaired image to the bit
@@ -583,37 +598,31 @@ def row_blocks(images: torch.Tensor, *, params: PlumbParams = PlumbParams()) -> 
 
 
 def _impulse_changes(images: torch.Tensor, dtype: torch.dtype, block: int, blocks: int,
-                     threshold: float) -> tuple[torch.Tensor, torch.Tensor]:
-    """The frames that show hot or dead pixels, and what replacing them changes their blocks' sums by.
+                     params: PlumbParams) -> tuple[torch.Tensor, torch.Tensor]:
+    """The frames that show hot or dead pixels or spots, and what filling them changes their blocks' sums by.
 
-    ``images`` holds the rows the ``blocks`` blocks average and, where there is one, the row below
-    them. Each impulse is replaced by the mean of the pixels above and below. Returns ``(F,)``
-    frame indices and ``(F, 1, blocks, W)`` changes.
+    ``images`` holds the rows the ``blocks`` blocks average and the rows below them that the tests
+    read. Returns ``(F,)`` frame indices and ``(F, 1, blocks, W)`` changes
+    (:func:`~wirenet.ops.impulse_pixels.fill_impulse_pixels`'s fills).
     """
-    values = images.detach()
-    batch, _, height, width = values.shape
-    first, step = _IMPULSE_SAMPLE_FIRST, _IMPULSE_SAMPLE_STEP
-    count = len(range(first, height - 1, step))
-    sample = [values[:, :, k::step][:, :, :count].contiguous().view(-1) for k in (first - 1, first, first + 1)]
-    found = torch.zeros((batch, count, width), dtype=torch.bool, device=values.device)
-    shown = torch.zeros(batch, dtype=torch.bool, device=values.device)
-    kinds = []
-    for kind in ("hot", "dead"):
-        _impulses_flat(*sample, threshold, kind, out=found.view(-1)[1:-1])
-        found[..., 0] = found[..., -1] = False  # compared with the neighbouring sampled row's pixels
-        kinds.append(found.view(batch, -1).sum(dim=1) >= _IMPULSE_SAMPLE_MIN)
-        shown |= kinds[-1]
+    batch, _, height, width = images.shape
+    tests = dict(single_min=params.hot_pixel_min, spot_min=params.hot_spot_min, spread=_HOT_SPOT_SPREAD)
+    sampled = torch.arange(_IMPULSE_SAMPLE_FIRST, height - 1, _IMPULSE_SAMPLE_STEP, device=images.device)
+    positions, _ = _find(images.detach(), sampled, **tests)
+    shown = torch.bincount(positions // (height * width), minlength=batch) >= _IMPULSE_SAMPLE_MIN
     frames = shown.nonzero()[:, 0]
-    change = torch.zeros((frames.numel(), 1, blocks, width), dtype=dtype, device=values.device)
-    for kind, kind_shown in zip(("hot", "dead"), kinds):
-        where = kind_shown[frames].nonzero()[:, 0]
-        if where.numel() == 0:
-            continue
-        chosen = frames[where]
-        b, r, c = _impulse_indices(values if chosen.numel() == batch else values[chosen], threshold, kind)
-        above, below, centre = (images[chosen[b], 0, r + k, c].to(dtype) for k in (-1, 1, 0))
-        change.index_put_((where[b], torch.zeros_like(b), r // block, c), (above + below) / 2 - centre,
-                          accumulate=True)
+    change = torch.zeros((frames.numel(), 1, blocks, width), dtype=dtype, device=images.device)
+    if frames.numel() == 0:
+        return frames, change
+    chosen = images if frames.numel() == batch else images[frames]
+    positions, codes = _find(chosen.detach(), torch.arange(1, height - 1, device=images.device), **tests)
+    ids, values = _fill_values(chosen, positions, codes, dtype)
+    row = ids // width % height
+    inside = row < blocks * block
+    ids, values, row = ids[inside], values[inside], row[inside]
+    frame = ids // (height * width)
+    change.index_put_((frame, torch.zeros_like(frame), row // block, ids % width),
+                      values - chosen.reshape(-1)[ids].to(dtype), accumulate=True)
     return frames, change
 
 

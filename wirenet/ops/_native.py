@@ -6,7 +6,8 @@ thousands of small slices (the plumb-line detector's sums along lines, ``line_su
 touches a few cells of a large grid (the detector's votes, ``votes``) costs it the whole grid; and
 a stage of a few integer operations per pixel (the exact remap, Canny, the Gaussian blur:
 ``remap``, ``canny``, ``gaussian_blur``) costs it full-size temporaries that travel through memory
-between the operations. A plain loop does the same work without those costs. Such a loop is built once per machine
+between the operations, and so does a test that reads a pixel's 24 neighbours (a sensor's hot
+pixels and spots: ``impulses``). A plain loop does the same work without those costs. Such a loop is built once per machine
 and torch version by :func:`torch.utils.cpp_extension.load` (cached under
 ``TORCH_EXTENSIONS_DIR``, by default ``~/.cache/torch_extensions``), with the C++ compiler that
 ``torch.compile``'s CPU code uses too. It includes pybind11 alone (and ``csrc/buffers.h``), so a
