@@ -6,9 +6,10 @@
 
 Renders ``--per-view`` full-resolution twin frames of each view and session, sticks a share
 ``--share`` of their pixels (two thirds at 255, a third at 0) before a JPEG of quality 92, as a
-sensor with hot and dead pixels would, and prints per frame how many single-pixel impulses
-:func:`wirenet.ops.impulse_pixels.impulse_pixels` finds, and what the detector answers with its
-repair off (``PlumbParams(hot_pixel_min=None)``) and on (the default). With ``--folder`` it reads
+sensor with hot and dead pixels would, and prints per frame how many stuck pixels
+(:func:`wirenet.ops.impulse_pixels.impulse_pixels`) and spots (``impulse_spots``, a colour
+camera's stuck sites after demosaicing) it holds, and what the detector answers with its repair
+off (``PlumbParams(hot_pixel_min=None, hot_spot_min=None)``) and on (the default). With ``--folder`` it reads
 a folder of one's own frames instead (with a ``labels.csv`` of contract 4, each answer is marked
 right or wrong; without one, the x found is printed), adding nothing to them: a quick look at how
 many such pixels one's camera has. About 25 s for the default's 24 frames on two cores, where the
@@ -29,10 +30,10 @@ import torch
 from wirenet import metrics, paper, synth
 from wirenet.camera import CameraModel
 from wirenet.data import ImageError, infer_view, read_gray
-from wirenet.ops.impulse_pixels import impulse_pixels
+from wirenet.ops.impulse_pixels import impulse_pixels, impulse_spots
 from wirenet.plumb import PlumbParams, detect_plumb
 
-WITHOUT_REPAIR = PlumbParams(hot_pixel_min=None)
+WITHOUT_REPAIR = PlumbParams(hot_pixel_min=None, hot_spot_min=None)
 
 
 def with_stuck_pixels(image: np.ndarray, share: float, rng: np.random.Generator) -> np.ndarray:
@@ -101,9 +102,10 @@ def main() -> None:
     torch.set_num_threads(1)
     frames = folder_frames(args.folder) if args.folder else twin_frames(args)
     rights, labelled = {"off": 0, "on": 0}, 0
-    print(f"{'frame':<28} {'impulses':>8}  {'repair off':<24} {'repair on (default)':<24}")
+    print(f"{'frame':<28} {'stuck':>8}  {'repair off':<24} {'repair on (default)':<24}")
     for name, image, camera, x in frames:
-        count = int(impulse_pixels(torch.from_numpy(image)[None, None]).sum())
+        tensor = torch.from_numpy(image)[None, None]
+        count = int((impulse_pixels(tensor) | impulse_spots(tensor)).sum())
         off, on = answer(image, camera, x, WITHOUT_REPAIR), answer(image, camera, x, PlumbParams())
         labelled += x != "unlabelled"
         rights["off"] += off.startswith("right")
