@@ -93,7 +93,7 @@ def _with_spots(rng: np.random.Generator, image: np.ndarray, count: int) -> np.n
 @settings(max_examples=examples(15))
 @given(batch=st.integers(1, 3), height=st.integers(1, 14), width=st.integers(1, 17), level=st.integers(0, 255),
        noise=st.floats(0, 40), count=st.integers(0, 12), spots=st.integers(0, 4), threshold=st.floats(0.5, 300),
-       spot_threshold=st.floats(0.5, 120), spread=st.sampled_from([0.0, 1.0, 2.5, 3.0]),
+       spot_threshold=st.floats(0.5, 120), spread=st.sampled_from([0.0, 1.0, 2.5, 3.0, 1e12]),
        seed=st.integers(0, 2**31 - 1))
 def test_impulses_spots_and_fill_equal_the_reference(batch, height, width, level, noise, count, spots, threshold,
                                                      spot_threshold, spread, seed):

@@ -101,7 +101,8 @@ def _find(images: torch.Tensor, rows: torch.Tensor, *, single_min: float | None,
             positions = torch.empty(capacity, dtype=torch.int64)
             codes = torch.empty(capacity, dtype=torch.uint8)
             found = native_module("impulses").find_impulses(
-                pixels.numpy(), chosen.numpy(), min(int(single), 256), min(int(spot), 256), int(spread),
+                # past 255 a bar is never met: capped, the loop's integer products cannot overflow
+                pixels.numpy(), chosen.numpy(), min(int(single), 256), min(int(spot), 256), min(int(spread), 256),
                 positions.numpy(), codes.numpy())
             if found <= capacity:
                 return positions[:found], codes[:found]
