@@ -547,6 +547,96 @@ def test_a_wire_beside_a_rope_border_needs_one_quiet_side():
     assert not bool(plumb_line(_rope_scene(wire=False))["found"][0])
 
 
+def _profile_means(profile: np.ndarray, *, blocks: int = 60, noise: float = 0.0, seed: int = 0) -> torch.Tensor:
+    """Block means ``(1, 1, blocks, W)`` whose every row is ``profile`` plus Gaussian noise."""
+    rng = np.random.default_rng(seed)
+    rows = profile[None, :] + rng.normal(0, noise, (blocks, profile.size))
+    return torch.from_numpy(rows).float()[None, None]
+
+
+def _ridge_in_mean_at(means: torch.Tensor, x0: int, sign: float) -> bool:
+    """:func:`plumb._ridge_in_mean` for the plumb line at column ``x0`` of ``means`` (no camera)."""
+    params = PlumbParams()
+    blocks, width = means.shape[-2:]
+    block = _block_size(width, params)
+    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, blocks * block, width, block))
+    at = torch.full((1, rows_v.numel()), float(x0))
+    return bool(plumb_module._ridge_in_mean(means, grid, torch.tensor([0]), at, torch.tensor([sign]),
+                                            params.line_flank_ratio, params.line_shoulder_ratio)[0])
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(contrast=st.floats(1.0, 30.0), sign=st.sampled_from([-1.0, 1.0]), offset=st.floats(-0.5, 0.5),
+       sigma=st.floats(0.4, 0.9), slope=st.floats(-0.15, 0.15), step=st.floats(-3.0, 3.0),
+       step_at=st.integers(5, 12), seed=st.integers(0, 2**16))
+def test_a_thin_line_is_a_ridge_in_the_mean(contrast, sign, offset, sigma, slope, step, step_at, seed):
+    """A line as thin as a wire, on a wall that slopes (up to 0.15 of its contrast per pixel) and
+    steps (up to 3 times its contrast, 5-12 px to one side), with noise of 2 % of its contrast in
+    each block: the second look's lines keep it. (A step within 4 px that is over 4 times the
+    line's contrast puts the flanks apart: docs/detector.md, "A ridge in the mean".)"""
+    x = np.arange(64, dtype=np.float64)
+    x0 = 32
+    wall = 80 + slope * contrast * (x - x0) + step * contrast * (x >= x0 + step_at)
+    line = sign * contrast * np.exp(-0.5 * ((x - x0 - offset) / sigma) ** 2)
+    assert _ridge_in_mean_at(_profile_means(wall + line, noise=0.02 * contrast, seed=seed), x0, sign)
+
+
+@settings(max_examples=examples(25), deadline=None)
+@given(height=st.floats(5.0, 60.0), soft=st.floats(0.5, 2.0), at=st.floats(-1.5, 1.5), half=st.floats(6.0, 14.0),
+       kind=st.sampled_from(["step", "foot", "trough"]), sign=st.sampled_from([-1.0, 1.0]), seed=st.integers(0, 2**16))
+def test_a_step_a_ramps_foot_or_a_round_trough_is_not(height, soft, at, half, kind, sign, seed):
+    """What the second look's tolerant response adds up to a line along, and the mean across it
+    does not show as one: a step (``height`` grey levels, ``soft`` px), the foot of a ramp
+    ``height`` deep over ``half`` px, each within 1.5 px of the line, and the middle of a round
+    trough ``half`` px wide; noise of 1 % of their height in each block; for either sign."""
+    x = np.arange(64, dtype=np.float64)
+    x0 = 32
+    d = x - x0 - at
+    if kind == "step":
+        wall = height * 0.5 * (1 + np.tanh(d / soft))
+    elif kind == "foot":
+        wall = height * np.clip(d / half, 0, 1)
+    else:
+        wall = -height * np.clip(1 - (d / half) ** 2, 0, None)
+    assert not _ridge_in_mean_at(_profile_means(80 + wall, noise=0.01 * height, seed=seed), x0, sign)
+
+
+def _cable_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
+    """4000 x 3000 wall (90, noise 5, JPEG 90) with a dark cable 12 levels deep and 17 px wide at
+    x = 1600 (flat-bottomed: its borders are 7 px ramps), tilted 0.003; ``wire``: a thin bright
+    line of 12 levels at x = 2400."""
+    rng = np.random.default_rng(seed)
+    height, width = 3000, 4000
+    columns = np.arange(width)[None, :]
+    d = columns - (1600 + 0.003 * (np.arange(height)[:, None] - height / 2))
+    image = 90 - 12 * np.clip(1.2 - np.abs(d) / 7, 0, 1) + rng.normal(0, 5, (height, width))
+    if wire:
+        image += 12 * np.exp(-0.5 * ((columns - 2400.3) / 0.6) ** 2)
+    _, encoded = cv2.imencode(".jpg", np.clip(np.rint(image), 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
+    return torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]
+
+
+def test_the_border_of_a_cable_is_not_a_wire():
+    """The second look's line along a cable's border, where its ramp meets the wall (z 11.6, the
+    bar 9 where both kernels agree), is no ridge in the mean across it; a wire beside the cable is
+    found as before."""
+    bare, with_wire = _cable_scene(wire=False), _cable_scene(wire=True)
+    unasked = PlumbParams(line_flank_ratio=None)
+    old = plumb_line(bare, params=unasked)
+    assert bool(old["found"][0]) and abs(float(old["x"][0]) - 1592) < 2
+    assert not bool(plumb_line(bare)["found"][0])
+    out = plumb_line(with_wire)
+    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 2400.3) < 0.25
+
+
+def test_ridge_in_mean_options_are_checked():
+    for name in ("line_flank_ratio", "line_shoulder_ratio"):
+        for bad in (0, -1.0, float("nan"), float("inf"), True, "4"):
+            with pytest.raises(ValueError, match=name):
+                PlumbParams(**{name: bad})
+        assert getattr(PlumbParams(**{name: None}), name) is None
+
+
 @pytest.mark.parametrize("index", [107, 693])
 def test_twin_wires_running_beside_a_rope_are_found(index):
     # LtoR of twin seed 5150, session 2: the wire runs 3-6 px from a rope's border over most
@@ -1130,9 +1220,11 @@ def test_bad_line_kernel_and_narrowness():
 def test_a_band_three_pixels_wide_is_not_a_wire(seed):
     """A faint band three pixels wide (4 grey levels) gives the blurred kernel its whole height
     and the Laplacian nothing at its centre: with ``line_narrowness`` it is passed over for the
-    fainter wire beside it (z 21-24); without, it is taken (z 45-50). (The Laplacian answers at
-    the band's border where its step is within the noise tolerance: at z 39 in seed 2, over the
-    wire, as the releases before the blurred kernel did.)"""
+    fainter wire beside it (z 21-24); without, it is taken (z 45-50), with the ridge in the mean
+    off too: a flat top 3 px wide passes that or not as the noise falls across its top (not in
+    seed 1). (The Laplacian answers at the band's border where its step is within the
+    noise tolerance: at z 39 in seed 2, over the wire, as the releases before the blurred kernel
+    did.)"""
     rng = np.random.default_rng(seed)
     image = 100 + 3 * rng.standard_normal((600, 800))
     image[:, 299:302] += 4.0
@@ -1141,7 +1233,8 @@ def test_a_band_three_pixels_wide_is_not_a_wire(seed):
     blurred = PlumbParams(line_kernel="blurred")
     look = line_sum_look(blocks, height=600, params=blurred)
     assert bool(look["found"][0]) and abs(float(look["x"][0]) - 520) < 0.3
-    wide = line_sum_look(blocks, height=600, params=dataclasses.replace(blurred, line_narrowness=0.0))
+    wide = line_sum_look(blocks, height=600,
+                         params=dataclasses.replace(blurred, line_narrowness=0.0, line_flank_ratio=None))
     assert bool(wide["found"][0]) and abs(float(wide["x"][0]) - 300) < 0.3
     assert float(wide["z"][0]) > 1.5 * float(look["z"][0])
 
@@ -1197,12 +1290,14 @@ def test_a_line_may_fade_only_where_it_is_as_thin_and_straight_as_a_wire():
     """Twin seed 133, LtoR session 3, frame 200 has no wire. Among its ropes a line at x 592 sums
     to z 26.1 in the blurred kernel, with 0.74 of its sum in its strongest quarter of bands: the
     looser rules for a fading wire would take it. Its answer 2 px to a side is +0.42 of its sum
-    (a wire's is negative): not a thin straight line, so it may not fade, and no wire is found."""
+    (a wire's is negative): not a thin straight line, so it may not fade, and no wire is found.
+    (Nor is it a ridge in the mean across it, which has no peak within a pixel: that rule is off
+    here too.)"""
     blocks, truth = _twin_blocks("LtoR", 3, 200, 133, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
-    every_line_may_fade = PlumbParams(line_side_lobe=1.0)
+    every_line_may_fade = PlumbParams(line_side_lobe=1.0, line_flank_ratio=None)
     taken = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=every_line_may_fade)
     assert bool(taken["found"][0]) and abs(float(taken["x"][0]) - 592) < 2 and float(taken["line_z"][0]) > 20
 
@@ -1254,12 +1349,13 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     """Twin seed 137, LtoR session 3, frame 200 has no wire. A line among its ropes reaches z 11.4
     in the blurred kernel and passes its rules there; in the Laplacian it reaches 4.1 and fails
     them (measured). With a bar of 9 for every line it would be taken; it has no agreement, so it
-    needs line_z_min and is not."""
+    needs line_z_min and is not. (The mean across it falls away on both sides 2-4 px out, by 1.37
+    of its contrast: the crown of a strand, which the ridge in the mean rejects too, off here.)"""
     blocks, truth = _twin_blocks("LtoR", 3, 200, 137, wire=False)
     assert not truth["has_wire"]
     camera = view_camera("LtoR")
     assert not bool(plumb_line_from_blocks(blocks, height=3000, camera=camera)["found"][0])
-    low_bar = PlumbParams(line_z_min=9.0, line_agreed_z_min=None)
+    low_bar = PlumbParams(line_z_min=9.0, line_agreed_z_min=None, line_flank_ratio=None)
     taken = plumb_line_from_blocks(blocks, height=3000, camera=camera, params=low_bar)
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 

@@ -189,6 +189,24 @@ class PlumbParams:
             strands of a rope and the gaps between them: 0.0-0.2 on the LtoR ropes of 800 twin
             frames without a wire, where they reach z 87 in the blurred kernel). Wires that run
             beside a rope can fall below it (3 of the 71 wires' lines of z 14 and more). 0: not asked.
+        line_flank_ratio: a line of the second look that reaches its bar must be a ridge in the
+            block means averaged along it (:func:`_ridge_in_mean`): a peak within a pixel of the
+            line, whose contrast there is at least the difference between the two sides 3 px out
+            over this. The look's response forgives flank differences of a few noise units in
+            every block, and along the corner where a rope's or a cable's border meets the wall
+            those add up over the height to a line that the mean across it does not show
+            (docs/detector.md, "A ridge in the mean"): on photographed
+            walls (seeds 15-19, 41-43, 768 frames) such lines made 4 of the 5 wrong lines and 6 of
+            the 9 false detections, and those along a rope's or a cable's border had sides 4.02-4.77
+            times the contrast apart; the wires' lines of z 9 and more there and on seed 44, 2.05
+            at most, and on 1,024 twin frames 3.86 (a wire on a glare's ramp). ``None``: not asked
+            (nor ``line_shoulder_ratio``).
+        line_shoulder_ratio: and where the mean keeps falling away from the line on both sides
+            from 2 to 4 px out, the smaller fall may be at most this times the contrast: the crown
+            of a mound or trough several pixels wide (a round cable's body or its highlight, which
+            the Laplacian kernel answers at its middle) is not a wire. Photographed walls: cables'
+            middles at 1.39, 1.61 and 1.70; the wires' lines, 0.93 at most (twin: 0.88). ``None``:
+            not asked.
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
@@ -386,6 +404,8 @@ class PlumbParams:
     subpixel: str = "gaussian"
     line_noise_z_min: float | None = 8.0
     line_side_lobe: float | None = -0.1
+    line_flank_ratio: float | None = 4.0
+    line_shoulder_ratio: float | None = 1.3
     line_fading_top_share: float = 0.85
     line_fading_quarter_share: float = 0.9
     line_agreed_z_min: float | None = 9.0
@@ -413,6 +433,11 @@ class PlumbParams:
                              f"got {self.line_kernel!r}")
         if not 0 <= self.line_narrowness <= 1:
             raise ValueError(f"line_narrowness must be a share between 0 and 1, got {self.line_narrowness!r}")
+        for name in ("line_flank_ratio", "line_shoulder_ratio"):
+            value = getattr(self, name)
+            if value is not None and (isinstance(value, bool) or not (
+                    isinstance(value, (int, float)) and math.isfinite(value) and value > 0)):
+                raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
         if self.line_side_lobe is not None and not -1 <= self.line_side_lobe <= 1:
             raise ValueError(f"line_side_lobe must be a share between -1 and 1 or None, got {self.line_side_lobe!r}")
         for name in ("line_fading_top_share", "line_fading_quarter_share"):
@@ -1894,10 +1919,72 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                      / (_sum_along(rectified.detach(), b, at, row_sign) * noise[b]).clamp_min(1e-9))
             along_all = along_all.clone()
             along_all[b, x0] = ratio >= params.line_narrowness
+    in_mean = torch.ones_like(along_all)
+    if params.line_flank_ratio is not None:
+        # A ridge in the mean: the block means averaged along the line must show it as a ridge
+        # on a wall whose two sides, 3 px out, are at one level. The response forgives flank
+        # differences of a few noise units in every block, and along a rope's or a cable's border
+        # or a round cable's middle those add up over the height to a line (docs/detector.md,
+        # "A ridge in the mean").
+        reaching = (along_all & peak & ~changed.bool()
+                    & (z_all >= (bar if narrow_from is None else bar.clamp_max(narrow_from))))
+        if bool(reaching.any()):
+            b, x0 = torch.nonzero(reaching, as_tuple=True)
+            at = x0[:, None] + tilts[best_tilt[b, x0]][:, None] * (rows_v[None, :] - y_mid)  # (N, R)
+            in_mean = in_mean.clone()
+            in_mean[b, x0] = _ridge_in_mean(y, grid, b, at, signs[b, 0, x0], params.line_flank_ratio,
+                                           params.line_shoulder_ratio)
     return {"y": y, "height": height, "camera": camera, "block": block, "kernel": params.line_kernel, "z_all": z_all,
             "passing": along_all & peak, "peak": peak, "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
             "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe,
-            "top_share": top_share}
+            "top_share": top_share, "in_mean": in_mean}
+
+
+#: A ridge in the mean stands above both its sides 2 px out, each by this share of its contrast at
+#: least: a wire on a wall that slopes by a third of its contrast per pixel keeps a third; the
+#: corner where a rope's or a cable's border meets the wall stands above one side only.
+_BOTH_SIDES_SHARE = 0.1
+
+
+def _ridge_in_mean(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: torch.Tensor, sign: torch.Tensor,
+                   flank_ratio: float, shoulder_ratio: float | None) -> torch.Tensor:
+    """Whether each line ``n`` is a thin ridge of ``sign[n]`` in the mean of the block means ``y``
+    ``(B, 1, Hb, W)`` along it (``at`` ``(N, R)``: its x in each row of the rectified block image
+    that ``grid`` maps, of image ``b[n]``): ``(N,)`` bool.
+
+    The mean across the line ``P(d)`` (``d`` pixels beside it) must have a peak in the line's
+    sign at an offset ``k`` of -1, 0 or 1 (``P(k)`` beyond both neighbours; of several, the one
+    that stands out most from its nearer neighbour). There the line's contrast,
+    ``c = sign (P(k) - (P(k-2) + P(k+2)) / 2)``, must be at least the flanks' difference
+    ``|P(k-3) - P(k+3)|`` over ``flank_ratio``; and where the mean keeps falling away from the
+    line from 2 to 4 px out on both sides (the crown of a wider mound or trough), the smaller fall,
+    ``sign min(P(k-2) - P(k-4), P(k+2) - P(k+4))``, at most ``shoulder_ratio c``.
+    """
+    batch = y.shape[0]
+    grid = grid.expand(batch, -1, -1, -1)
+    means = torch.nn.functional.grid_sample(y, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0]
+    inside = torch.nn.functional.grid_sample(torch.ones_like(y), grid, mode="bilinear", padding_mode="zeros",
+                                             align_corners=True)[:, 0]
+    ones = torch.ones_like(at, dtype=means.dtype)
+    reach = 5
+    profile = torch.stack([_sum_along(means, b, at + d, ones) / _sum_along(inside, b, at + d, ones).clamp_min(1e-6)
+                           for d in range(-reach, reach + 1)], dim=1) * sign[:, None].to(means.dtype)  # (N, 11)
+
+    def at_k(offset: int) -> torch.Tensor:
+        return profile.gather(1, k + offset)[:, 0]
+
+    centre = torch.arange(reach - 1, reach + 2, device=y.device)  # k = -1, 0, 1
+    margin = torch.minimum(profile[:, centre] - profile[:, centre - 1], profile[:, centre] - profile[:, centre + 1])
+    best, index = margin.max(dim=1)
+    k = centre[index][:, None]
+    left, right = at_k(0) - at_k(-2), at_k(0) - at_k(2)
+    contrast = 0.5 * (left + right)
+    thin = ((best > 0) & (torch.minimum(left, right) >= _BOTH_SIDES_SHARE * contrast)
+            & ((at_k(-3) - at_k(3)).abs() <= flank_ratio * contrast))
+    if shoulder_ratio is not None:
+        shoulders = torch.minimum(at_k(-2) - at_k(-4), at_k(2) - at_k(4))
+        thin &= shoulders <= shoulder_ratio * contrast
+    return thin
 
 
 def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
@@ -1913,7 +2000,7 @@ def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None =
     device = z_all.device
     tilts = lines.tilts
     changes = scores.shape[0]
-    margin = torch.where(state["passing"], z_all - bar, torch.full_like(z_all, -math.inf))
+    margin = torch.where(state["passing"] & state["in_mean"], z_all - bar, torch.full_like(z_all, -math.inf))
     along = torch.isfinite(margin).any(dim=1)
     strongest_z = z_all.max(dim=1).values
     best_margin, x0 = torch.where(along[:, None], margin, z_all).max(dim=1)
