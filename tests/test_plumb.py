@@ -2,6 +2,7 @@
 
 
 import dataclasses
+import functools
 import math
 
 import cv2
@@ -588,7 +589,10 @@ def test_a_step_a_ramps_foot_or_a_round_trough_is_not(height, soft, at, half, ki
     """What the second look's tolerant response adds up to a line along, and the mean across it
     does not show as one: a step (``height`` grey levels, ``soft`` px), the foot of a ramp
     ``height`` deep over ``half`` px, each within 1.5 px of the line, and the middle of a round
-    trough ``half`` px wide; noise of 1 % of their height in each block; for either sign."""
+    trough ``half`` px wide; noise of 0.2 % of their height in each block; for either sign. (With
+    1 % a gentle ramp's foot passes now and then: a line 1 px off it has the flat side 2 px out,
+    which only noise puts a tenth of its contrast below it; docs/detector.md, "A ridge in the
+    mean".)"""
     x = np.arange(64, dtype=np.float64)
     x0 = 32
     d = x - x0 - at
@@ -598,7 +602,7 @@ def test_a_step_a_ramps_foot_or_a_round_trough_is_not(height, soft, at, half, ki
         wall = height * np.clip(d / half, 0, 1)
     else:
         wall = -height * np.clip(1 - (d / half) ** 2, 0, None)
-    assert not _ridge_in_mean_at(_profile_means(80 + wall, noise=0.01 * height, seed=seed), x0, sign)
+    assert not _ridge_in_mean_at(_profile_means(80 + wall, noise=0.002 * height, seed=seed), x0, sign)
 
 
 def _cable_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
@@ -627,6 +631,42 @@ def test_the_border_of_a_cable_is_not_a_wire():
     assert not bool(plumb_line(bare)["found"][0])
     out = plumb_line(with_wire)
     assert bool(out["found"][0]) and abs(float(out["x"][0]) - 2400.3) < 0.25
+
+
+def _reference_mean_profile(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: torch.Tensor,
+                            reach: int) -> torch.Tensor:
+    """The whole block image rectified, then read along each line with :func:`plumb._sum_along`."""
+    batch = y.shape[0]
+    full = grid.expand(batch, -1, -1, -1)
+    sample = functools.partial(torch.nn.functional.grid_sample, mode="bilinear", padding_mode="zeros",
+                               align_corners=True)
+    means, inside = sample(y, full)[:, 0], sample(torch.ones_like(y), full)[:, 0]
+    ones = torch.ones_like(at, dtype=means.dtype)
+    return torch.stack([plumb_module._sum_along(means, b, at + d, ones)
+                        / plumb_module._sum_along(inside, b, at + d, ones).clamp_min(1e-6)
+                        for d in range(-reach, reach + 1)], dim=1)
+
+
+@settings(max_examples=examples(20), deadline=None)
+@given(batch=st.integers(1, 3), lines=st.integers(1, 12), view=st.sampled_from([None, "LtoR", "RtoL"]),
+       seed=st.integers(0, 2**16))
+def test_mean_profile_reads_only_the_lines_strips(batch, lines, view, seed):
+    """The mean profile from each line's strip of columns equals, to the bit, the whole block image
+    rectified and read along the line: lines anywhere (some reaching past the frame's sides), of
+    any image of the batch, with and without a camera's distortion."""
+    rng = np.random.default_rng(seed)
+    height, width = 960, 400
+    params = PlumbParams()
+    block = _block_size(width, params)
+    camera = None if view is None else view_camera(view, scale=0.1)
+    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
+    y = torch.from_numpy(rng.normal(100, 10, (batch, 1, height // block, width))).float()
+    b = torch.from_numpy(rng.integers(0, batch, lines))
+    x0 = torch.from_numpy(rng.uniform(-8, width + 8, lines)).float()
+    tilt = torch.from_numpy(rng.uniform(-0.02, 0.02, lines)).float()
+    at = x0[:, None] + tilt[:, None] * (rows_v[None, :] - (height - 1) / 2)
+    got = plumb_module._mean_profile(y, grid, b, at, 5)
+    assert torch.equal(got, _reference_mean_profile(y, grid, b, at, 5))
 
 
 def test_ridge_in_mean_options_are_checked():

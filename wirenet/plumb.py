@@ -1960,15 +1960,8 @@ def _ridge_in_mean(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: tor
     line from 2 to 4 px out on both sides (the crown of a wider mound or trough), the smaller fall,
     ``sign min(P(k-2) - P(k-4), P(k+2) - P(k+4))``, at most ``shoulder_ratio c``.
     """
-    batch = y.shape[0]
-    grid = grid.expand(batch, -1, -1, -1)
-    means = torch.nn.functional.grid_sample(y, grid, mode="bilinear", padding_mode="zeros", align_corners=True)[:, 0]
-    inside = torch.nn.functional.grid_sample(torch.ones_like(y), grid, mode="bilinear", padding_mode="zeros",
-                                             align_corners=True)[:, 0]
-    ones = torch.ones_like(at, dtype=means.dtype)
     reach = 5
-    profile = torch.stack([_sum_along(means, b, at + d, ones) / _sum_along(inside, b, at + d, ones).clamp_min(1e-6)
-                           for d in range(-reach, reach + 1)], dim=1) * sign[:, None].to(means.dtype)  # (N, 11)
+    profile = _mean_profile(y, grid, b, at, reach) * sign[:, None].to(y.dtype)  # (N, 11)
 
     def at_k(offset: int) -> torch.Tensor:
         return profile.gather(1, k + offset)[:, 0]
@@ -1985,6 +1978,43 @@ def _ridge_in_mean(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: tor
         shoulders = torch.minimum(at_k(-2) - at_k(-4), at_k(2) - at_k(4))
         thin &= shoulders <= shoulder_ratio * contrast
     return thin
+
+
+def _mean_profile(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: torch.Tensor, reach: int) -> torch.Tensor:
+    """``(N, 2 reach + 1)``: the mean along each line ``n`` of the rectified block means (``y``
+    ``(B, 1, Hb, W)`` through ``grid``, of image ``b[n]``) ``d`` = -reach ... reach pixels beside
+    it (``at`` ``(N, R)``: its x in each rectified row), read between columns by linear
+    interpolation, rows outside the raw image weighing nothing.
+
+    Only the strip of columns each line reads is rectified (``grid_sample`` at those grid points
+    alone gives the same values, to the bit, as rectifying the whole block image, which added a
+    fifth to a frame's time where the second look runs).
+    """
+    rows, width = grid.shape[1], grid.shape[2]
+    span = 2 * reach + 4  # floor(at + d) lies within floor(at) -/+ (reach + 1), and each read takes two columns
+    start = torch.floor(at).long() - reach - 1  # (N, R)
+    cols = start[:, :, None] + torch.arange(span, device=at.device)  # (N, R, S)
+    inside = (cols >= 0) & (cols < width)
+    points = grid[0][torch.arange(rows, device=at.device)[None, :, None], cols.clamp(0, width - 1)]  # (N, R, S, 2)
+    means = torch.empty(cols.shape, dtype=y.dtype, device=y.device)
+    cover = torch.empty_like(means)
+    ones = y.new_ones((1, 1) + tuple(y.shape[-2:]))
+    for image in torch.unique(b).tolist():
+        lines = b == image
+        where = points[lines].reshape(1, -1, span, 2)
+        for out, source in ((means, y[image:image + 1]), (cover, ones)):
+            out[lines] = torch.nn.functional.grid_sample(source, where, mode="bilinear", padding_mode="zeros",
+                                                         align_corners=True)[0, 0].reshape(-1, rows, span)
+    means, cover = means * inside, cover * inside
+
+    def along(strip: torch.Tensor, d: int) -> torch.Tensor:  # as _sum_along on the whole rectified image
+        shifted = at + d
+        low = torch.floor(shifted)
+        frac = (shifted - low).to(strip.dtype)
+        index = (low.long() - start)[..., None]
+        return (strip.gather(2, index)[..., 0] * (1 - frac) + strip.gather(2, index + 1)[..., 0] * frac).sum(dim=1)
+
+    return torch.stack([along(means, d) / along(cover, d).clamp_min(1e-6) for d in range(-reach, reach + 1)], dim=1)
 
 
 def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
