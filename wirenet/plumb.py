@@ -2005,16 +2005,17 @@ def _mean_profile(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: torc
         for out, source in ((means, y[image:image + 1]), (cover, ones)):
             out[lines] = torch.nn.functional.grid_sample(source, where, mode="bilinear", padding_mode="zeros",
                                                          align_corners=True)[0, 0].reshape(-1, rows, span)
-    means, cover = means * inside, cover * inside
+    # Read as _sum_along reads the whole rectified image, every offset at once: (N, 2 reach + 1, R).
+    shifted = at[:, None, :] + torch.arange(-reach, reach + 1, device=at.device, dtype=at.dtype)[None, :, None]
+    low = torch.floor(shifted)
+    frac = (shifted - low).to(y.dtype)
+    index = low.long() - start[:, None, :]
 
-    def along(strip: torch.Tensor, d: int) -> torch.Tensor:  # as _sum_along on the whole rectified image
-        shifted = at + d
-        low = torch.floor(shifted)
-        frac = (shifted - low).to(strip.dtype)
-        index = (low.long() - start)[..., None]
-        return (strip.gather(2, index)[..., 0] * (1 - frac) + strip.gather(2, index + 1)[..., 0] * frac).sum(dim=1)
+    def along(strip: torch.Tensor) -> torch.Tensor:
+        strip = (strip * inside).transpose(1, 2)  # (N, S, R)
+        return (strip.gather(1, index) * (1 - frac) + strip.gather(1, index + 1) * frac).sum(dim=2)
 
-    return torch.stack([along(means, d) / along(cover, d).clamp_min(1e-6) for d in range(-reach, reach + 1)], dim=1)
+    return along(means) / along(cover).clamp_min(1e-6)
 
 
 def _chosen_line(state: dict, params: PlumbParams, agreed: torch.Tensor | None = None) -> dict[str, torch.Tensor]:
