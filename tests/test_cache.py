@@ -5,9 +5,11 @@ import types
 import pytest
 import torch
 
-from wirenet import cache, plumb
+from wirenet import cache
 from wirenet.cache import cache_dir, stored
-from wirenet.plumb import PlumbParams, _block_size, _computed_line_noise, _line_noise
+from wirenet.plumb import PlumbParams, line_sums
+from wirenet.plumb.blocks import _block_size
+from wirenet.plumb.line_sums import _computed_line_noise, _line_noise
 from wirenet.synth import view_camera
 
 
@@ -118,8 +120,8 @@ def test_the_line_noise_read_back_equals_the_computed_one(folder, kernel, monkey
     first = _line_noise(camera, height, width, block, max_tilt, kernel)
     _line_noise.cache_clear()
     calls = []
-    real = plumb._computed_line_noise
-    monkeypatch.setattr(plumb, "_computed_line_noise", lambda *args: calls.append(args) or real(*args))
+    real = line_sums._computed_line_noise
+    monkeypatch.setattr(line_sums, "_computed_line_noise", lambda *args: calls.append(args) or real(*args))
     try:
         again = _line_noise(camera, height, width, block, max_tilt, kernel)
         other = _line_noise(view_camera("RtoR").for_image(width, height), height, width, block, max_tilt, kernel)

@@ -13,10 +13,14 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from wirenet import paper
-from wirenet import plumb as plumb_module
-from wirenet.plumb import (PlumbLineDetector, PlumbParams, _block_size, _gains_fit_better, _line_noise, _line_sum_look,
-                           _line_sums, _rectifying_grid, _ridge_response, _split_border, _split_scores, column_gain,
-                           column_pattern, detect_plumb, line_sum_look, plumb_line, plumb_line_from_blocks, row_blocks)
+from wirenet.plumb import (PlumbLineDetector, PlumbParams, column_gain, column_pattern, detect_plumb, line_sum_look,
+                           plumb_line, plumb_line_from_blocks, row_blocks)
+from wirenet.plumb import detector as plumb_detector
+from wirenet.plumb.blocks import _block_size, _ridge_response
+from wirenet.plumb.column_noise import _gains_fit_better
+from wirenet.plumb.line_sums import _line_noise, _line_sums, _rectifying_grid, _split_border, _split_scores, _sum_along
+from wirenet.plumb.ridge_in_mean import _mean_profile, _ridge_in_mean
+from wirenet.plumb.second_look import _line_sum_look
 from wirenet.camera import CameraModel
 from wirenet.ops.impulse_pixels import fill_impulse_pixels, impulse_pixels, impulse_spots
 from wirenet.synth import add_wire, render_frame, view_camera
@@ -321,7 +325,8 @@ def test_a_wire_bright_above_and_dark_below_is_placed_on_the_wire(seed, kernel):
     """+4 grey levels x pixels over the top 60 % of the height, -4 below: one sign all the way down
     still finds the line, but places it a pixel off (tilted through the dark part's side lobe);
     the line with one change of sign places it, and the decision stays one sign's."""
-    from wirenet.plumb import _block_size, _line_sum_look
+    from wirenet.plumb.blocks import _block_size
+    from wirenet.plumb.second_look import _line_sum_look
 
     params = PlumbParams(line_kernel=kernel)
 
@@ -350,7 +355,7 @@ def test_a_later_look_reuses_an_earlier_looks_response_exactly(frames, kernel):
     """The turned look (one change of sign) of some images takes the one-sign look's rectified
     response and band sums instead of computing them again: every output the same to the bit,
     on a twin batch with and without wires and a mixed subset of it."""
-    from wirenet.plumb import _look_lines, _state_rows
+    from wirenet.plumb.second_look import _look_lines, _state_rows
 
     view = frames[1][0]
     camera = view_camera(view, scale=SCALE)
@@ -389,8 +394,8 @@ def test_the_line_sum_loops_equal_the_tensor_operations(groups, batch, rows, wid
     band grouping, batch (none included), size, tilt range and camera; with autograd the tensor
     path is taken."""
     from wirenet.ops._native import native_available
-    from wirenet.plumb import (_band_sums, _band_sums_tensor, _line_geometry, _sum_along_lines,
-                               _sum_along_lines_tensor)
+    from wirenet.plumb.line_sums import (_band_sums, _band_sums_tensor, _line_geometry, _sum_along_lines,
+                                         _sum_along_lines_tensor)
 
     assert native_available("line_sums")  # this machine builds it; CI too
     height = rows * 16
@@ -445,7 +450,7 @@ def _reference_band_parts(lines, tilt_index: np.ndarray, shift: int) -> np.ndarr
 def test_band_parts_are_the_parts_the_line_sums_add(batch, rows, width, max_tilt, shift, seed):
     """A line's band parts (read for every x0 at its own tilt) are the band sums' cells the line
     passes, and the parts at one tilt add up to that tilt's line sums."""
-    from wirenet.plumb import _band_parts
+    from wirenet.plumb.line_sums import _band_parts
 
     height = rows * 16
     _, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, height, width, 16))
@@ -473,7 +478,7 @@ def test_the_vote_loop_equals_the_tensor_operations(batch, segments, width, heig
     shared), lines that leave the grid, empty bands and frames, any tilt range; with autograd,
     or with points out of their (image, band) order, the tensor path is taken."""
     from wirenet.ops._native import native_available
-    from wirenet.plumb import _vote_scores, _vote_scores_tensor
+    from wirenet.plumb.detector import _vote_scores, _vote_scores_tensor
 
     assert native_available("votes")  # this machine builds it; CI too
     generator = torch.Generator().manual_seed(seed)
@@ -562,7 +567,7 @@ def _ridge_in_mean_at(means: torch.Tensor, x0: int, sign: float) -> bool:
     block = _block_size(width, params)
     grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, blocks * block, width, block))
     at = torch.full((1, rows_v.numel()), float(x0))
-    return bool(plumb_module._ridge_in_mean(means, grid, torch.tensor([0]), at, torch.tensor([sign]),
+    return bool(_ridge_in_mean(means, grid, torch.tensor([0]), at, torch.tensor([sign]),
                                             params.line_flank_ratio, params.line_shoulder_ratio)[0])
 
 
@@ -642,8 +647,8 @@ def _reference_mean_profile(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor
                                align_corners=True)
     means, inside = sample(y, full)[:, 0], sample(torch.ones_like(y), full)[:, 0]
     ones = torch.ones_like(at, dtype=means.dtype)
-    return torch.stack([plumb_module._sum_along(means, b, at + d, ones)
-                        / plumb_module._sum_along(inside, b, at + d, ones).clamp_min(1e-6)
+    return torch.stack([_sum_along(means, b, at + d, ones)
+                        / _sum_along(inside, b, at + d, ones).clamp_min(1e-6)
                         for d in range(-reach, reach + 1)], dim=1)
 
 
@@ -665,7 +670,7 @@ def test_mean_profile_reads_only_the_lines_strips(batch, lines, view, seed):
     x0 = torch.from_numpy(rng.uniform(-8, width + 8, lines)).float()
     tilt = torch.from_numpy(rng.uniform(-0.02, 0.02, lines)).float()
     at = x0[:, None] + tilt[:, None] * (rows_v[None, :] - (height - 1) / 2)
-    got = plumb_module._mean_profile(y, grid, b, at, 5)
+    got = _mean_profile(y, grid, b, at, 5)
     assert torch.equal(got, _reference_mean_profile(y, grid, b, at, 5))
 
 
@@ -708,7 +713,7 @@ def test_the_gap_where_two_ropes_nearly_touch_is_not_a_wire(seed):
 @pytest.mark.parametrize("width, sides", [(4000, 1), (3000, 1), (2000, 2), (1000, 2)])
 def test_one_quiet_side_only_where_the_surround_reaches_past_the_guard(width, sides):
     from wirenet.ops.thin_ridge import thin_ridge
-    from wirenet.plumb import _isolation, _ridge_response
+    from wirenet.plumb.blocks import _isolation, _ridge_response
 
     means = torch.rand(1, 1, 4, width, generator=torch.Generator().manual_seed(width)) * 100
     params = PlumbParams()
@@ -899,7 +904,7 @@ def test_a_strong_gain_pattern_that_shows_as_offsets_is_taken_off_as_gains(light
     wired, _ = _column_noise_scene(1, 0.0, wire=True, gain=gain, light=light)
     found = detect_plumb(wired[None], camera)[0]
     assert found.found and abs(found.x - 1400.0) < 0.25, found
-    monkeypatch.setattr(plumb_module, "_gains_fit_better", lambda means, frames: torch.zeros_like(frames))
+    monkeypatch.setattr(plumb_detector, "_gains_fit_better", lambda means, frames: torch.zeros_like(frames))
     as_offsets = detect_plumb(bare[None], camera)[0]
     assert as_offsets.found and abs(as_offsets.x - 943) < 40, as_offsets  # what the choice is for
 
@@ -1181,7 +1186,7 @@ def _reference_shift_rows(a: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
 def test_shift_rows_equals_a_gather_bit_for_bit(batch, rows, width, shifts, pre_padded, seed):
     # the second look's band sums read rows through grouped slices instead of a gather: the same
     # values to the bit, with or without a padded copy made once for several calls
-    from wirenet.plumb import _shift_rows
+    from wirenet.plumb.line_sums import _shift_rows
 
     a = torch.randn(batch, rows, width, generator=torch.Generator().manual_seed(seed))
     shift = torch.tensor(shifts[:rows], dtype=torch.float32)
@@ -1198,7 +1203,7 @@ def test_shift_rows_equals_a_gather_bit_for_bit(batch, rows, width, shifts, pre_
 def test_row_median_is_torch_median(batch, count, levels, dtype, seed):
     # the detector's noise scales take NumPy's selection on the CPU: the same lower median as
     # torch.median, ties included; with gradients or NaNs it is torch.median itself
-    from wirenet.plumb import _row_median
+    from wirenet.plumb.blocks import _row_median
 
     g = torch.Generator().manual_seed(seed)
     x = torch.randint(0, levels, (batch, count), generator=g).to(dtype) / 7

@@ -131,7 +131,8 @@ def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, vie
 def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
     import torch
 
-    from wirenet.plumb import PlumbParams, _block_size, _ridge_response, plumb_line, row_blocks
+    from wirenet.plumb import PlumbParams, plumb_line, row_blocks
+    from wirenet.plumb.blocks import _block_size, _ridge_response
 
     params = PlumbParams()
     tensor = torch.from_numpy(np.ascontiguousarray(image))[None, None]
