@@ -2,7 +2,6 @@
 
 
 import dataclasses
-import functools
 import math
 
 import cv2
@@ -15,16 +14,13 @@ from hypothesis import strategies as st
 from wirenet import paper
 from wirenet.plumb import (PlumbLineDetector, PlumbParams, column_gain, column_pattern, detect_plumb, line_sum_look,
                            plumb_line, plumb_line_from_blocks, row_blocks)
-from wirenet.plumb import detector as plumb_detector
-from wirenet.plumb.blocks import _block_size, _ridge_response
-from wirenet.plumb.column_noise import _gains_fit_better
-from wirenet.plumb.line_sums import _line_noise, _line_sums, _rectifying_grid, _split_border, _split_scores, _sum_along
-from wirenet.plumb.ridge_in_mean import _mean_profile, _ridge_in_mean
+from wirenet.plumb.blocks import _block_size
 from wirenet.plumb.second_look import _line_sum_look
 from wirenet.camera import CameraModel
-from wirenet.ops.impulse_pixels import fill_impulse_pixels, impulse_pixels, impulse_spots
 from wirenet.synth import add_wire, render_frame, view_camera
 from budget import examples
+from plumb_scenes import column_noise_scene, faint_line
+
 
 SCALE = 0.5
 
@@ -154,20 +150,13 @@ def test_full_resolution_twin_accuracy():
     assert np.median(errors) <= 0.25
 
 
-def _faint_line(amplitude: float, seed: int, x: float = 400.3, width: int = 800, height: int = 600) -> torch.Tensor:
-    """Noise of 3 grey levels with a PSF-blurred line of ``amplitude`` grey levels times pixels."""
-    rng = np.random.default_rng(seed)
-    columns = np.arange(width)
-    line = np.exp(-0.5 * ((columns - x) / 0.6) ** 2)
-    image = 100 + rng.normal(0, 3, (height, width)) + amplitude * line / line.sum()
-    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
 
 
 VOTES_ONLY = PlumbParams(line_z_min=None)
 
 
 def test_a_window_lowers_the_bar_only_where_it_looks():
-    image = _faint_line(7.0, seed=0)  # votes z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
+    image = faint_line(7.0, seed=0)  # votes z 7.7: below z_min = 8 for the whole frame, above window_z_min = 5
     blocks = row_blocks(image)
     alone = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(alone["found"][0]) and 5 < float(alone["z"][0]) < 8
@@ -179,7 +168,7 @@ def test_a_window_lowers_the_bar_only_where_it_looks():
     no_window = plumb_line_from_blocks(blocks, height=600, window=torch.tensor([[float("nan")] * 2]),
                                        params=VOTES_ONLY)
     assert not bool(no_window["found"][0]) and float(no_window["z"][0]) == float(alone["z"][0])
-    flat = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=1)), height=600,
+    flat = plumb_line_from_blocks(row_blocks(faint_line(0.0, seed=1)), height=600,
                                   window=torch.tensor([[397.0, 404.0]]))
     assert not bool(flat["found"][0])
     with pytest.raises(ValueError, match="window must have shape"):
@@ -187,7 +176,7 @@ def test_a_window_lowers_the_bar_only_where_it_looks():
 
 
 def _partial_line(amplitude: float, seed: int, rows: int, x: float = 400.3, first: int = 0) -> torch.Tensor:
-    """_faint_line's noise with the line over ``rows`` rows from ``first`` only (a crack, a cable's end)."""
+    """faint_line's noise with the line over ``rows`` rows from ``first`` only (a crack, a cable's end)."""
     rng = np.random.default_rng(seed)
     line = np.exp(-0.5 * ((np.arange(800) - x) / 0.6) ** 2)
     image = 100 + rng.normal(0, 3, (600, 800))
@@ -199,7 +188,7 @@ def _partial_line(amplitude: float, seed: int, rows: int, x: float = 400.3, firs
 def test_the_line_sum_look_finds_a_faint_wire_the_votes_miss(seed):
     """4 grey levels x pixels in noise of 3: no ridge point stands out (votes z about 3), but summed
     over the whole height the ridge stands 21-25 robust deviations above the rest."""
-    blocks = row_blocks(_faint_line(4.0, seed=seed))
+    blocks = row_blocks(faint_line(4.0, seed=seed))
     votes = plumb_line_from_blocks(blocks, height=600, params=VOTES_ONLY)
     assert not bool(votes["found"][0]) and float(votes["z"][0]) < 5
     both = plumb_line_from_blocks(blocks, height=600)
@@ -208,7 +197,7 @@ def test_the_line_sum_look_finds_a_faint_wire_the_votes_miss(seed):
 
 
 def test_the_line_sum_look_does_not_run_where_the_votes_found_the_wire():
-    blocks = row_blocks(_faint_line(60.0, seed=4))
+    blocks = row_blocks(faint_line(60.0, seed=4))
     both, votes = plumb_line_from_blocks(blocks, height=600), plumb_line_from_blocks(blocks, height=600,
                                                                                       params=VOTES_ONLY)
     assert bool(votes["found"][0]) and torch.isnan(both["line_z"]).all()
@@ -234,7 +223,7 @@ def test_the_line_sum_look_wants_the_whole_height_or_a_wire_that_fades_from_an_e
         assert float(look["strongest_z"][0]) >= PlumbParams().line_z_min and not bool(look["found"][0])
         assert not bool(plumb_line_from_blocks(between, height=600)["found"][0])
     for seed in range(10):
-        out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=100 + seed)), height=600)
+        out = plumb_line_from_blocks(row_blocks(faint_line(0.0, seed=100 + seed)), height=600)
         assert not bool(out["found"][0]) and float(out["line_z"][0]) < PlumbParams().line_z_min
 
 
@@ -258,29 +247,6 @@ def test_a_stronger_short_streak_does_not_hide_a_faint_wire(seed):
     image[:150, 200] -= 30.0
     plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
     assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - float(look["x"][0])) < 1e-3
-
-
-def _reference_split_scores(parts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """|sum| and the best |sum above| + |sum below| over every split, one split at a time."""
-    total = np.abs(parts.sum(axis=-2))
-    changed = np.max([np.abs(parts[..., :k + 1, :].sum(axis=-2)) + np.abs(parts[..., k + 1:, :].sum(axis=-2))
-                      for k in range(parts.shape[-2])], axis=0)
-    return total, changed
-
-
-@settings(max_examples=examples(25), deadline=None)
-@given(bands=st.integers(1, 12), width=st.integers(1, 6), seed=st.integers(0, 2 ** 16))
-def test_split_scores_equal_every_split_tried(bands, width, seed):
-    parts = np.random.default_rng(seed).normal(size=(2, bands, width))
-    total, changed = _split_scores(torch.from_numpy(parts))
-    split = _split_border(torch.from_numpy(parts))
-    want_total, want_changed = _reference_split_scores(parts)
-    np.testing.assert_allclose(total.numpy(), want_total, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(changed.numpy(), want_changed, rtol=1e-12, atol=1e-12)
-    # the split it names gives that score
-    at_split = np.take_along_axis(np.cumsum(parts, axis=1), split.numpy()[:, None], axis=1)[:, 0]
-    np.testing.assert_allclose(np.abs(at_split) + np.abs(parts.sum(axis=1) - at_split), want_changed, atol=1e-12)
-    assert (changed.numpy() >= want_total - 1e-12).all()
 
 
 TURNING = PlumbParams(line_sign_changes=1)
@@ -382,89 +348,6 @@ def test_a_later_look_reuses_an_earlier_looks_response_exactly(frames, kernel):
                     like=_state_rows(state, subset))
 
 
-@settings(max_examples=examples(6), deadline=None)
-@example(groups=1, batch=2, rows=60, width=90, max_tilt=0.035, view=None, seed=1)
-@example(groups=3, batch=1, rows=37, width=70, max_tilt=0.02, view="LtoR", seed=2)
-@given(groups=st.sampled_from([1, 3, 8]), batch=st.integers(0, 2), rows=st.integers(1, 60),
-       width=st.integers(1, 90), max_tilt=st.floats(0.0, 0.05), view=st.sampled_from([None, *paper.VIEWS]),
-       seed=st.integers(0, 2 ** 16))
-def test_the_line_sum_loops_equal_the_tensor_operations(groups, batch, rows, width, max_tilt, view, seed):
-    """The second look's band sums and sums along lines: wirenet's C++ loops (float32 CPU
-    tensors) and the tensor operations they stand in for give the same sums to the bit, for any
-    band grouping, batch (none included), size, tilt range and camera; with autograd the tensor
-    path is taken."""
-    from wirenet.ops._native import native_available
-    from wirenet.plumb.line_sums import (_band_sums, _band_sums_tensor, _line_geometry, _sum_along_lines,
-                                         _sum_along_lines_tensor)
-
-    assert native_available("line_sums")  # this machine builds it; CI too
-    height = rows * 16
-    if view is not None:  # the camera's 4:3 frame, 3 rows of blocks per 64 columns
-        rows, width, height = 3 * math.ceil(rows / 3), 64 * math.ceil(rows / 3), 48 * math.ceil(rows / 3)
-    camera = None if view is None else view_camera(view).for_image(width, height)
-    params = PlumbParams(max_tilt=max_tilt)
-    block = 16
-    _, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
-    generator = torch.Generator().manual_seed(seed)
-    shape = (batch,) if batch else ()
-    response = torch.randn(*shape, rows, width, generator=generator)
-    response[..., ::3, : width // 2] = 0.0  # flat stretches, whose zeros keep their sign
-    geometry = _line_geometry(rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt)
-    bands = _band_sums(response if batch else response[None], rows_v, geometry)
-    assert torch.equal(bands.view(torch.int32),
-                       _band_sums_tensor(response if batch else response[None], rows_v, geometry).view(torch.int32))
-    lines = _line_sums(response if batch else response[None], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt,
-                       groups=groups)
-    phases = lines.phases if batch else lines.phases[0]
-    native = _sum_along_lines(phases, geometry, groups, width)
-    tensor = _sum_along_lines_tensor(phases, geometry, groups, width)
-    assert native.shape == tensor.shape and torch.equal(native, tensor)
-    if batch:
-        assert torch.equal(lines.sums, native)
-    learnable = phases.clone().requires_grad_()
-    summed = _sum_along_lines(learnable, geometry, groups, width)
-    summed.sum().backward()
-    assert summed.grad_fn is not None and torch.equal(summed.detach(), tensor)
-    assert torch.isfinite(learnable.grad).all()
-
-
-def _reference_band_parts(lines, tilt_index: np.ndarray, shift: int) -> np.ndarray:
-    """Each band's part of the line through every ``x0 + shift`` at tilt ``tilt_index[b, x0]``, read
-    from the band sums one cell at a time."""
-    phases = lines.phases.numpy()
-    batch, _, _, nbands, _ = phases.shape
-    width = tilt_index.shape[1]
-    out = np.zeros((batch, nbands, width), dtype=phases.dtype)
-    for b in range(batch):
-        for x0 in range(width):
-            t = tilt_index[b, x0]
-            for band in range(nbands):
-                at = int(lines.offsets[t, band]) + min(max(x0 + shift, 0), width - 1)
-                out[b, band, x0] = phases[b, int(lines.band_tilt[t]), int(lines.phase[t, band]), band, at]
-    return out
-
-
-@settings(max_examples=examples(10), deadline=None)
-@given(batch=st.integers(1, 2), rows=st.integers(1, 40), width=st.integers(1, 30), max_tilt=st.floats(0.0, 0.05),
-       shift=st.sampled_from([-2, 0, 2]), seed=st.integers(0, 2 ** 16))
-def test_band_parts_are_the_parts_the_line_sums_add(batch, rows, width, max_tilt, shift, seed):
-    """A line's band parts (read for every x0 at its own tilt) are the band sums' cells the line
-    passes, and the parts at one tilt add up to that tilt's line sums."""
-    from wirenet.plumb.line_sums import _band_parts
-
-    height = rows * 16
-    _, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, height, width, 16))
-    generator = torch.Generator().manual_seed(seed)
-    response = torch.randn(batch, rows, width, generator=generator)
-    lines = _line_sums(response, rows_v, y_mid=(height - 1) / 2, max_tilt=max_tilt, groups=1)
-    tilt_index = torch.randint(0, lines.tilts.numel(), (batch, width), generator=generator)
-    parts = _band_parts(lines, tilt_index, shift)
-    assert torch.equal(parts, torch.from_numpy(_reference_band_parts(lines, tilt_index.numpy(), shift)))
-    for t in {0, lines.tilts.numel() // 2, lines.tilts.numel() - 1}:
-        at_t = _band_parts(lines, torch.full((batch, width), t), 0).sum(dim=1)
-        torch.testing.assert_close(at_t, lines.sums[:, t, 0], rtol=1e-5, atol=1e-4)
-
-
 @settings(max_examples=examples(10), deadline=None)
 @example(batch=2, segments=8, width=60, height=400, points=40, max_tilt=0.035, seed=1)
 @example(batch=1, segments=1, width=3, height=32, points=5, max_tilt=0.0, seed=2)
@@ -553,135 +436,6 @@ def test_a_wire_beside_a_rope_border_needs_one_quiet_side():
     assert not bool(plumb_line(_rope_scene(wire=False))["found"][0])
 
 
-def _profile_means(profile: np.ndarray, *, blocks: int = 60, noise: float = 0.0, seed: int = 0) -> torch.Tensor:
-    """Block means ``(1, 1, blocks, W)`` whose every row is ``profile`` plus Gaussian noise."""
-    rng = np.random.default_rng(seed)
-    rows = profile[None, :] + rng.normal(0, noise, (blocks, profile.size))
-    return torch.from_numpy(rows).float()[None, None]
-
-
-def _ridge_in_mean_at(means: torch.Tensor, x0: int, sign: float) -> bool:
-    """:func:`plumb._ridge_in_mean` for the plumb line at column ``x0`` of ``means`` (no camera)."""
-    params = PlumbParams()
-    blocks, width = means.shape[-2:]
-    block = _block_size(width, params)
-    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(None, blocks * block, width, block))
-    at = torch.full((1, rows_v.numel()), float(x0))
-    return bool(_ridge_in_mean(means, grid, torch.tensor([0]), at, torch.tensor([sign]),
-                                            params.line_flank_ratio, params.line_shoulder_ratio)[0])
-
-
-@settings(max_examples=examples(25), deadline=None)
-@given(contrast=st.floats(1.0, 30.0), sign=st.sampled_from([-1.0, 1.0]), offset=st.floats(-0.5, 0.5),
-       sigma=st.floats(0.4, 0.9), slope=st.floats(-0.15, 0.15), step=st.floats(-3.0, 3.0),
-       step_at=st.integers(5, 12), seed=st.integers(0, 2**16))
-def test_a_thin_line_is_a_ridge_in_the_mean(contrast, sign, offset, sigma, slope, step, step_at, seed):
-    """A line as thin as a wire, on a wall that slopes (up to 0.15 of its contrast per pixel) and
-    steps (up to 3 times its contrast, 5-12 px to one side), with noise of 2 % of its contrast in
-    each block: the second look's lines keep it. (A step within 4 px that is over 4 times the
-    line's contrast puts the flanks apart: docs/detector.md, "A ridge in the mean".)"""
-    x = np.arange(64, dtype=np.float64)
-    x0 = 32
-    wall = 80 + slope * contrast * (x - x0) + step * contrast * (x >= x0 + step_at)
-    line = sign * contrast * np.exp(-0.5 * ((x - x0 - offset) / sigma) ** 2)
-    assert _ridge_in_mean_at(_profile_means(wall + line, noise=0.02 * contrast, seed=seed), x0, sign)
-
-
-@settings(max_examples=examples(25), deadline=None)
-@given(height=st.floats(5.0, 60.0), soft=st.floats(0.5, 2.0), at=st.floats(-1.5, 1.5), half=st.floats(6.0, 14.0),
-       kind=st.sampled_from(["step", "foot", "trough"]), sign=st.sampled_from([-1.0, 1.0]), seed=st.integers(0, 2**16))
-def test_a_step_a_ramps_foot_or_a_round_trough_is_not(height, soft, at, half, kind, sign, seed):
-    """What the second look's tolerant response adds up to a line along, and the mean across it
-    does not show as one: a step (``height`` grey levels, ``soft`` px), the foot of a ramp
-    ``height`` deep over ``half`` px, each within 1.5 px of the line, and the middle of a round
-    trough ``half`` px wide; noise of 0.2 % of their height in each block; for either sign. (With
-    1 % a gentle ramp's foot passes now and then: a line 1 px off it has the flat side 2 px out,
-    which only noise puts a tenth of its contrast below it; docs/detector.md, "A ridge in the
-    mean".)"""
-    x = np.arange(64, dtype=np.float64)
-    x0 = 32
-    d = x - x0 - at
-    if kind == "step":
-        wall = height * 0.5 * (1 + np.tanh(d / soft))
-    elif kind == "foot":
-        wall = height * np.clip(d / half, 0, 1)
-    else:
-        wall = -height * np.clip(1 - (d / half) ** 2, 0, None)
-    assert not _ridge_in_mean_at(_profile_means(80 + wall, noise=0.002 * height, seed=seed), x0, sign)
-
-
-def _cable_scene(*, wire: bool, seed: int = 0) -> torch.Tensor:
-    """4000 x 3000 wall (90, noise 5, JPEG 90) with a dark cable 12 levels deep and 17 px wide at
-    x = 1600 (flat-bottomed: its borders are 7 px ramps), tilted 0.003; ``wire``: a thin bright
-    line of 12 levels at x = 2400."""
-    rng = np.random.default_rng(seed)
-    height, width = 3000, 4000
-    columns = np.arange(width)[None, :]
-    d = columns - (1600 + 0.003 * (np.arange(height)[:, None] - height / 2))
-    image = 90 - 12 * np.clip(1.2 - np.abs(d) / 7, 0, 1) + rng.normal(0, 5, (height, width))
-    if wire:
-        image += 12 * np.exp(-0.5 * ((columns - 2400.3) / 0.6) ** 2)
-    _, encoded = cv2.imencode(".jpg", np.clip(np.rint(image), 0, 255).astype(np.uint8), [cv2.IMWRITE_JPEG_QUALITY, 90])
-    return torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]
-
-
-def test_the_border_of_a_cable_is_not_a_wire():
-    """The second look's line along a cable's border, where its ramp meets the wall (z 11.6, the
-    bar 9 where both kernels agree), is no ridge in the mean across it; a wire beside the cable is
-    found as before."""
-    bare, with_wire = _cable_scene(wire=False), _cable_scene(wire=True)
-    unasked = PlumbParams(line_flank_ratio=None)
-    old = plumb_line(bare, params=unasked)
-    assert bool(old["found"][0]) and abs(float(old["x"][0]) - 1592) < 2
-    assert not bool(plumb_line(bare)["found"][0])
-    out = plumb_line(with_wire)
-    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 2400.3) < 0.25
-
-
-def _reference_mean_profile(y: torch.Tensor, grid: torch.Tensor, b: torch.Tensor, at: torch.Tensor,
-                            reach: int) -> torch.Tensor:
-    """The whole block image rectified, then read along each line with :func:`plumb._sum_along`."""
-    batch = y.shape[0]
-    full = grid.expand(batch, -1, -1, -1)
-    sample = functools.partial(torch.nn.functional.grid_sample, mode="bilinear", padding_mode="zeros",
-                               align_corners=True)
-    means, inside = sample(y, full)[:, 0], sample(torch.ones_like(y), full)[:, 0]
-    ones = torch.ones_like(at, dtype=means.dtype)
-    return torch.stack([_sum_along(means, b, at + d, ones)
-                        / _sum_along(inside, b, at + d, ones).clamp_min(1e-6)
-                        for d in range(-reach, reach + 1)], dim=1)
-
-
-@settings(max_examples=examples(20), deadline=None)
-@given(batch=st.integers(1, 3), lines=st.integers(1, 12), view=st.sampled_from([None, "LtoR", "RtoL"]),
-       seed=st.integers(0, 2**16))
-def test_mean_profile_reads_only_the_lines_strips(batch, lines, view, seed):
-    """The mean profile from each line's strip of columns equals, to the bit, the whole block image
-    rectified and read along the line: lines anywhere (some reaching past the frame's sides), of
-    any image of the batch, with and without a camera's distortion."""
-    rng = np.random.default_rng(seed)
-    height, width = 960, 400
-    params = PlumbParams()
-    block = _block_size(width, params)
-    camera = None if view is None else view_camera(view, scale=0.1)
-    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
-    y = torch.from_numpy(rng.normal(100, 10, (batch, 1, height // block, width))).float()
-    b = torch.from_numpy(rng.integers(0, batch, lines))
-    x0 = torch.from_numpy(rng.uniform(-8, width + 8, lines)).float()
-    tilt = torch.from_numpy(rng.uniform(-0.02, 0.02, lines)).float()
-    at = x0[:, None] + tilt[:, None] * (rows_v[None, :] - (height - 1) / 2)
-    got = _mean_profile(y, grid, b, at, 5)
-    assert torch.equal(got, _reference_mean_profile(y, grid, b, at, 5))
-
-
-def test_ridge_in_mean_options_are_checked():
-    for name in ("line_flank_ratio", "line_shoulder_ratio"):
-        for bad in (0, -1.0, float("nan"), float("inf"), True, "4"):
-            with pytest.raises(ValueError, match=name):
-                PlumbParams(**{name: bad})
-        assert getattr(PlumbParams(**{name: None}), name) is None
-
-
 @pytest.mark.parametrize("index", [107, 693])
 def test_twin_wires_running_beside_a_rope_are_found(index):
     # LtoR of twin seed 5150, session 2: the wire runs 3-6 px from a rope's border over most
@@ -746,334 +500,21 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
-def _column_noise_scene(seed: int, sd: float, *, wire: bool, x_wire: float = 1400.0, tilt: float = 0.003,
-                        contrast: float = 12.0, gain: float = 0.0,
-                        light: tuple[float, float] = (0.4, 1.8)) -> tuple[np.ndarray, CameraModel]:
-    """A shaded wall at 2000 x 1500 (LtoL's camera, principal point x 943.6), noise of 2 grey levels,
-    every raw pixel column offset by N(0, ``sd``) before a JPEG of quality 92, and with ``wire`` a
-    wire of ``contrast`` grey levels at ``x_wire``, tilted ``tilt``. With ``gain``, the wall is lit
-    from below (``light``: from the top row to the bottom one, 0.4 to 1.8 times as bright by
-    default) and the even and odd columns scaled by ``1 + gain`` and ``1 - gain`` (two readout
-    channels' gains)."""
-    camera = view_camera("LtoL", scale=0.5)
-    width, height = camera.size
-    rng = np.random.default_rng(seed)
-    y, x = np.mgrid[:height, :width]
-    wall = (50 + 15 * np.sin(x / 230.0 + seed) * np.cos(y / 190.0)).astype(np.float32)
-    if gain:
-        wall = (wall * np.linspace(*light, height)[:, None]).astype(np.float32)
-    if wire:
-        wall = add_wire(wall, camera, x_wire, contrast=contrast, tilt=tilt, width_px=0.23, psf_sigma=0.3)
-    if gain:
-        wall = wall * (1 + gain * (-1.0) ** np.arange(width))
-    noisy = wall + rng.normal(0, 2.0, wall.shape) + rng.normal(0, sd, width)
-    image = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-    return cv2.imdecode(cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])[1], cv2.IMREAD_GRAYSCALE), camera
-
-
-NO_COLUMN_PATTERN = PlumbParams(column_pattern_stripes=None)
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_sensors_column_noise_is_not_a_wire(seed):
-    # 0.35 grey levels of column noise: summed down a pixel column near the principal point, where
-    # undistortion leaves it straight, it is a plumb line of z 16-33, taken for the wire with the
-    # pattern left in, in the frame without a wire and (seed 0) in the one with it.
-    bare, camera = _column_noise_scene(seed, 0.35, wire=False)
-    left_in = detect_plumb(bare[None], camera, NO_COLUMN_PATTERN)[0]
-    assert left_in.found and abs(left_in.x - 943) < 40, left_in  # what the pattern's removal is for
-    blocks = row_blocks(torch.from_numpy(bare)[None, None])
-    assert bool(column_pattern(blocks).any())
-    assert not bool(_gains_fit_better(blocks, torch.tensor([True]))[0])  # offsets, whatever the gains' check says
-    assert not detect_plumb(bare[None], camera)[0].found
-    wired, _ = _column_noise_scene(seed, 0.35, wire=True)
-    found = detect_plumb(wired[None], camera)[0]
-    assert found.found and abs(found.x - 1400.0) < 0.25, found
-
-
-@pytest.mark.parametrize("tilt", [0.0, 0.001])
-def test_a_plumb_wire_on_the_principal_point_is_kept_beside_column_noise(tilt):
-    # The one wire the check could take for the sensor's pattern: on the principal point, where it
-    # follows a pixel column. Spread over two columns by the lens, it stands beyond the pattern's
-    # offsets there and is found, within half a pixel at this size: the offsets of the two columns
-    # it covers, about a sixth of its own contrast there, move its centre (0.26 px here).
-    camera = view_camera("LtoL", scale=0.5)
-    cx = float(camera.for_image(*camera.size).K[0][2])
-    for sd, bound in ((0.0, 0.25), (0.35, 0.5)):
-        image, _ = _column_noise_scene(0, sd, wire=True, x_wire=cx + 0.3, tilt=tilt, contrast=8.0)
-        found = detect_plumb(image[None], camera)[0]
-        assert found.found and abs(found.x - (cx + 0.3)) < bound, (sd, found)
-
-
 def test_without_column_noise_nothing_is_taken_off(frames):
     # The twin's frames, and the same wall as above without the sensor's pattern: no pattern is
     # found, so the detector answers as it does without the check, bit for bit.
     images = [image for _, with_wire, without, _ in frames for image in (with_wire, without)]
-    images += [_column_noise_scene(seed, 0.0, wire=wire)[0] for seed in (0, 1) for wire in (False, True)]
+    images += [column_noise_scene(seed, 0.0, wire=wire)[0] for seed in (0, 1) for wire in (False, True)]
     for image in images:
         blocks = row_blocks(torch.from_numpy(image)[None, None])
         assert not column_pattern(blocks).any() and not column_gain(blocks).any()
     view, with_wire, without, _ = frames[1]
     camera = view_camera(view, scale=SCALE)
     batch = torch.from_numpy(np.stack([with_wire, without]))[:, None]
-    checked, unchecked = plumb_line(batch, camera), plumb_line(batch, camera, params=NO_COLUMN_PATTERN)
+    unchecked_params = PlumbParams(column_pattern_stripes=None)
+    checked, unchecked = plumb_line(batch, camera), plumb_line(batch, camera, params=unchecked_params)
     for key in checked:
         assert torch.equal(checked[key], unchecked[key]) or (checked[key].isnan() == unchecked[key].isnan()).all(), key
-
-
-@settings(max_examples=examples(8), deadline=None)
-@given(sd=st.floats(0.3, 3.0), noise=st.floats(0.5, 4.0), width=st.integers(200, 1200), blocks=st.integers(40, 200),
-       seed=st.integers(0, 2 ** 16))
-def test_column_pattern_recovers_a_columns_offsets(sd, noise, width, blocks, seed):
-    # Row blocks of noise (``noise`` per block) over a smooth wall, every column offset by N(0, sd),
-    # sd at least 0.3 of a grey level and five times the noise of a half's mean: found, and the
-    # fine-scale part of the offsets (what the detector's kernels see) is taken off to a tenth.
-    rng = np.random.default_rng(seed)
-    sd = max(sd, 5 * noise / math.sqrt(blocks // 2))
-    columns = rng.normal(0, sd, width)
-    x = np.arange(width)
-    wall = 80 + 20 * np.sin(x / 97.0)[None, :] * np.cos(np.arange(blocks) / 31.0)[:, None]
-    means = torch.tensor(wall + columns + rng.normal(0, noise, (blocks, width)), dtype=torch.float32)[None, None]
-    offsets = column_pattern(means)
-    assert offsets.shape == (1, width) and bool(offsets.any())
-
-    def fine(profile):  # the Laplacian across x, away from the ends
-        return profile[2:-2] - 0.5 * (profile[1:-3] + profile[3:-1])
-
-    left = fine(columns - offsets[0].double().numpy())
-    assert np.std(left) < 0.1 * np.std(fine(columns)) + 3 * noise / math.sqrt(blocks), (np.std(left), sd)
-
-
-def test_a_wire_crossing_the_columns_survives_the_patterns_removal():
-    # Column noise and a tilted wire: the offsets taken off are the columns', not the wire's (it
-    # crosses each column over under a quarter of the height, which the middle half of the blocks leaves out).
-    rng = np.random.default_rng(5)
-    blocks, width = 187, 1000
-    columns = rng.normal(0, 0.5, width)
-    means = 60 + columns + rng.normal(0, 0.3, (blocks, width))
-    path = 300 + 0.01 * 16 * (np.arange(blocks) - blocks / 2)  # 0.01 px per row, 16 rows per block
-    means += 10 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
-    offsets = column_pattern(torch.tensor(means, dtype=torch.float32)[None, None])[0].double().numpy()
-    near = slice(280, 321)
-    assert np.abs(offsets[near] - (columns[near] - np.mean(columns[near]))).max() < 0.6
-    assert np.abs(offsets[near]).max() < 2.5  # the wire's 10 grey levels do not enter
-
-
-def test_a_strong_line_on_one_pixel_column_is_left_in_place():
-    # A plumb line of 10 grey levels on one pixel column over the whole height, in a frame with 0.5
-    # grey levels of column noise: far beyond twice the 99th percentile of the offsets found, so
-    # it is a structure, not the sensor's, and stays (a faint one would go with the pattern).
-    rng = np.random.default_rng(8)
-    height, width = 600, 800
-    pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width)
-    pixels[:, 400] += 10
-    image = torch.tensor(pixels, dtype=torch.float32)[None, None]
-    offsets = column_pattern(row_blocks(image))[0]
-    assert bool(offsets.any()) and float(offsets[400]) == 0.0
-    out = plumb_line(image, None)
-    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400) < 0.25, out
-
-
-@pytest.mark.parametrize("seed", [0, 1])
-def test_a_sensors_column_gains_are_not_a_wire(seed):
-    # Odd and even columns read with gains 1 -+ 0.01, on a wall lit from below: near the principal
-    # point a plumb line of z 25-27 with the pattern left in. The halves' offsets differ with their
-    # light (and the JPEG keeps them unevenly), so column_pattern does not find it; column_gain does.
-    bare, camera = _column_noise_scene(seed, 0.0, wire=False, gain=0.01)
-    left_in = detect_plumb(bare[None], camera, NO_COLUMN_PATTERN)[0]
-    assert left_in.found and abs(left_in.x - 943) < 40, left_in  # what the gains' removal is for
-    blocks = row_blocks(torch.from_numpy(bare)[None, None])
-    assert not column_pattern(blocks).any() and bool(column_gain(blocks).any())
-    assert not detect_plumb(bare[None], camera)[0].found
-    wired, _ = _column_noise_scene(seed, 0.0, wire=True, gain=0.01)
-    found = detect_plumb(wired[None], camera)[0]
-    assert found.found and abs(found.x - 1400.0) < 0.25, found
-
-
-@pytest.mark.parametrize("light, gain", [((0.9, 1.2), 0.03), ((0.8, 1.3), 0.05)])
-def test_a_strong_gain_pattern_that_shows_as_offsets_is_taken_off_as_gains(light, gain, monkeypatch):
-    # Lit nearly evenly and strong, two channels' gains pass column_pattern's test as well. Taken off
-    # as offsets (one value for both halves, the smaller), the brighter half's excess still sums to
-    # a line near the principal point; the halves' values agree relative to their levels, so they
-    # are taken off as gains.
-    bare, camera = _column_noise_scene(1, 0.0, wire=False, gain=gain, light=light)
-    blocks = row_blocks(torch.from_numpy(bare)[None, None])
-    assert bool(column_pattern(blocks).any()) and bool(column_gain(blocks).any())
-    assert bool(_gains_fit_better(blocks, torch.tensor([True]))[0])
-    assert not detect_plumb(bare[None], camera)[0].found
-    wired, _ = _column_noise_scene(1, 0.0, wire=True, gain=gain, light=light)
-    found = detect_plumb(wired[None], camera)[0]
-    assert found.found and abs(found.x - 1400.0) < 0.25, found
-    monkeypatch.setattr(plumb_detector, "_gains_fit_better", lambda means, frames: torch.zeros_like(frames))
-    as_offsets = detect_plumb(bare[None], camera)[0]
-    assert as_offsets.found and abs(as_offsets.x - 943) < 40, as_offsets  # what the choice is for
-
-
-def test_a_plumb_wire_on_the_principal_point_is_kept_beside_column_gains():
-    # The wire on a pixel column at the principal point stands far beyond the gains' pattern
-    # (8 grey levels against about half a level), so the limit leaves its columns as they are.
-    camera = view_camera("LtoL", scale=0.5)
-    cx = float(camera.for_image(*camera.size).K[0][2])
-    image, _ = _column_noise_scene(0, 0.0, wire=True, x_wire=cx + 0.3, tilt=0.0, contrast=8.0, gain=0.01)
-    assert bool(column_gain(row_blocks(torch.from_numpy(image)[None, None])).any())
-    found = detect_plumb(image[None], camera)[0]
-    assert found.found and abs(found.x - (cx + 0.3)) < 0.5, found
-
-
-@settings(max_examples=examples(8), deadline=None)
-@given(sd=st.floats(0.005, 0.03), noise=st.floats(0.5, 4.0), width=st.integers(200, 1200),
-       blocks=st.integers(40, 200), odd_even=st.booleans(), seed=st.integers(0, 2 ** 16))
-def test_column_gain_recovers_a_columns_gains(sd, noise, width, blocks, odd_even, seed):
-    # Row blocks of a wall lit 4 times as brightly at the bottom as at the top, every column scaled
-    # by 1 + g (odd and even columns -+ sd, or g from N(0, sd)), g at least five times the noise of a
-    # half's mean relative to its level: found, and the fine-scale part of the gains is taken off
-    # each half to a tenth.
-    rng = np.random.default_rng(seed)
-    level = 40.0  # the darkest row's wall
-    sd = max(sd, 5 * noise / (level * math.sqrt(blocks // 2)))
-    gains = sd * (-1.0) ** np.arange(width) if odd_even else rng.normal(0, sd, width)
-    x = np.arange(width)
-    light = np.linspace(1.0, 4.0, blocks)[:, None]
-    wall = level * light * (1 + 0.2 * np.sin(x / 97.0)[None, :])
-    means = wall * (1 + gains) + rng.normal(0, noise, (blocks, width))
-    found = column_gain(torch.tensor(means, dtype=torch.float32)[None, None])
-    assert found.shape == (1, blocks, width) and bool(found.any())
-    corrected = means / (1 + found[0].double().numpy())
-
-    def fine(profile):  # the Laplacian across x, away from the ends
-        return profile[2:-2] - 0.5 * (profile[1:-3] + profile[3:-1])
-
-    for rows in (slice(0, blocks // 2), slice(blocks // 2, blocks)):
-        left = fine(corrected[rows].mean(axis=0) / wall[rows].mean(axis=0))
-        bound = 0.1 * np.std(fine(gains)) + 3 * noise / (level * math.sqrt(blocks // 2))
-        assert np.std(left) < bound, (np.std(left), sd, rows)
-
-
-def test_column_pattern_options_are_checked():
-    for bad in (0, 41, True, 2.5):
-        with pytest.raises(ValueError, match="column_pattern_stripes"):
-            PlumbParams(column_pattern_stripes=bad)
-    for bad in (0.0, -1.0, float("nan"), float("inf")):
-        with pytest.raises(ValueError, match="column_pattern_z"):
-            PlumbParams(column_pattern_z=bad)
-    blocks = (100 + torch.rand(2, 1, 40, 300)) * (1 + 0.05 * (-1) ** torch.arange(300))
-    assert bool(column_gain(blocks).any())
-    assert not column_pattern(blocks, params=NO_COLUMN_PATTERN).any()
-    assert not column_gain(blocks, params=NO_COLUMN_PATTERN).any()
-    for function in (column_pattern, column_gain):
-        with pytest.raises(ValueError, match="means"):
-            function(torch.rand(40, 300))
-
-
-NO_HOT_PIXEL_CHECK = PlumbParams(hot_pixel_min=None, hot_spot_min=None)
-
-
-def _with_hot_pixels(image: torch.Tensor, share: float, seed: int) -> torch.Tensor:
-    """``image`` with a ``share`` of its pixels stuck at 255 or 0 (a third of them), through a JPEG of quality 92."""
-    pixels = image[0, 0].numpy().copy()
-    rng = np.random.default_rng(seed)
-    stuck = rng.random(pixels.shape) < share
-    pixels[stuck] = np.where(rng.random(int(stuck.sum())) < 2 / 3, 255, 0)
-    _, encoded = cv2.imencode(".jpg", pixels, [cv2.IMWRITE_JPEG_QUALITY, 92])
-    return torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]
-
-
-@pytest.mark.parametrize("seed", [0, 1, 3])
-def test_hot_and_dead_pixels_do_not_drown_a_faint_wire(seed):
-    # Each stuck pixel is a thin bump in its row block: 960 of them give the votes and the line
-    # sums a floor that a faint wire (the second look's case, no ridge point of its own) drowns in.
-    image = _with_hot_pixels(_faint_line(4.0, seed=seed), 0.002, seed + 50)
-    assert int(impulse_pixels(image, threshold=60).sum()) > 500
-    unrepaired = plumb_line(image, params=NO_HOT_PIXEL_CHECK)
-    assert not bool(unrepaired["found"][0])
-    out = plumb_line(image)
-    assert bool(out["found"][0]) and abs(float(out["x"][0]) - 400.3) < 0.25
-    assert float(out["z"][0]) > 2 * PlumbParams().z_min
-
-
-@settings(max_examples=examples(12))
-@given(batch=st.integers(1, 3), height=st.integers(24, 90), width=st.integers(400, 1300),
-       share=st.sampled_from([0.0, 0.0003, 0.003, 0.02]), spots=st.sampled_from([0, 2, 30]),
-       level=st.integers(0, 255), noise=st.floats(0, 30), seed=st.integers(0, 2**31 - 1))
-def test_row_blocks_repair_the_frames_that_show_stuck_pixels(batch, height, width, share, spots, level, noise, seed):
-    rng = np.random.default_rng(seed)
-    pixels = level + rng.normal(0, noise, (batch, 1, height, width))
-    stuck = rng.random(pixels.shape) < share
-    pixels[stuck] = rng.choice([0.0, 255.0], int(stuck.sum()))
-    for _ in range(spots):  # stuck sites of a colour camera's mosaic, demosaiced: 3 x 3 spots
-        b, y, x = rng.integers(batch), rng.integers(2, height - 2), rng.integers(2, width - 2)
-        step = rng.choice([-1, 1]) * rng.uniform(60, 200)
-        pixels[b, 0, y - 1:y + 2, x - 1:x + 2] += step / 4
-        pixels[b, 0, y, x] += 3 * step / 4
-    image = torch.from_numpy(np.clip(np.rint(pixels), 0, 255).astype(np.uint8))
-    blocks = row_blocks(image)
-    assert torch.equal(row_blocks(image.float()), blocks)  # bytes or floats of the same values: the same blocks
-    block = _block_size(width, PlumbParams())
-    rows = image[:, :, :min(height, height // block * block + 3)]
-    plain = row_blocks(image, params=NO_HOT_PIXEL_CHECK)
-    found = impulse_pixels(rows, threshold=60.0) | impulse_spots(rows, threshold=30.0, spread=3.0)
-    for frame in range(batch):
-        # the documented rule: every 16th row from row 8 is checked; where 2 or more stuck pixels or
-        # spots are found there, the frame is filled, as fill_impulse_pixels fills it
-        sampled = int(found[frame, 0, 8:rows.shape[2] - 1:16].sum())
-        if sampled >= 2:
-            filled = fill_impulse_pixels(rows[frame:frame + 1])
-            expected = row_blocks(torch.cat([filled, image[frame:frame + 1, :, rows.shape[2]:].float()], dim=2),
-                                  params=NO_HOT_PIXEL_CHECK)[0]
-        else:
-            expected = plain[frame]
-        assert torch.equal(blocks[frame], expected), (frame, sampled)
-
-
-def test_row_blocks_gradient_through_stuck_pixels():
-    image = 100 + torch.rand(1, 1, 26, 40, dtype=torch.float64)  # 40 px wide: blocks of one row
-    image[0, 0, 8, 10:30:8] = 250.0  # on a checked row, so the frame is repaired
-    image[0, 0, 8, 14] = image[0, 0, 8, 22] = image[0, 0, 20, 33] = 0.0
-    image.requires_grad_(True)
-    assert torch.autograd.gradcheck(lambda x: row_blocks(x), (image,))
-    singles = PlumbParams(hot_spot_min=None)
-    assert torch.autograd.gradcheck(lambda x: row_blocks(x, params=singles), (image,))
-    grad, = torch.autograd.grad(row_blocks(image, params=singles).sum(), image)
-    for row, column in ((8, 18), (20, 33)):  # a hot and a dead pixel: their neighbours above and below stand in
-        assert grad[0, 0, row, column] == 0 and grad[0, 0, row - 1, column] == grad[0, 0, row + 1, column] == 1.5
-    grad, = torch.autograd.grad(row_blocks(image).sum(), image)  # as spots: 3 x 3 from two rows out
-    assert (grad[0, 0, 7:10, 17:20] == 0).all() and grad[0, 0, 6, 18] == grad[0, 0, 10, 18] == 2.5
-
-
-def test_hot_pixel_option_is_checked():
-    for bad in (0, -1.0, float("nan"), float("inf"), True, "60"):
-        with pytest.raises(ValueError, match="hot_pixel_min"):
-            PlumbParams(hot_pixel_min=bad)
-        with pytest.raises(ValueError, match="hot_spot_min"):
-            PlumbParams(hot_spot_min=bad)
-
-
-@pytest.mark.parametrize("pattern", ["offsets", "gains"])
-def test_gradient_of_x_reaches_the_image_through_a_column_pattern(pattern):
-    # Where a pattern is taken off, it is a constant to the gradient (offsets subtracted, gains
-    # divided out): x still moves with the pixels. The line is tilted 0.01, so that it crosses the
-    # columns (a line that stays on one pixel column over the whole height, in such a frame, is
-    # taken off with the pattern: see column_pattern).
-    rng = np.random.default_rng(3)
-    height, width = 600, 800
-    path = 500 + 0.01 * (np.arange(height) - (height - 1) / 2)
-    line = 12 * np.exp(-0.5 * ((np.arange(width)[None, :] - path[:, None]) / 0.6) ** 2)
-    if pattern == "offsets":
-        pixels = 100 + rng.normal(0, 1, (height, width)) + rng.normal(0, 0.5, width) + line
-    else:  # two readout channels' gains on a wall lit from below
-        light = np.linspace(40, 160, height)[:, None]
-        pixels = (light + line) * (1 + 0.01 * (-1.0) ** np.arange(width)) + rng.normal(0, 1, (height, width))
-    image = torch.tensor(pixels, dtype=torch.float32)[None, None].requires_grad_(True)
-    blocks = row_blocks(image.detach())
-    assert bool(column_pattern(blocks).any()) == (pattern == "offsets")
-    assert pattern == "offsets" or bool(column_gain(blocks).any())  # found, and without offsets divided out
-    out = plumb_line(image, None)
-    assert bool(out["found"][0]) and abs(float(out["x"][0].detach()) - 500) < 0.25, out
-    out["x"].sum().backward()
-    grad = image.grad[0, 0]
-    assert torch.isfinite(grad).all()
-    middle = height // 2  # brightening the pixels right of the line there pulls it right
-    assert float(grad[middle - 20:middle + 20, 501:503].sum()) > 0 > float(grad[middle - 20:middle + 20, 498:500].sum())
 
 
 def _gravel_with_a_crack(seed: int, *, wire: bool) -> tuple[np.ndarray, object]:
@@ -1168,56 +609,6 @@ def test_the_straightness_rule_keeps_every_straight_wire(view, x_frac, tilt, con
     assert strict == lenient
 
 
-def _reference_shift_rows(a: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
-    """Row r of ``a`` read at x + shift[r] by a gather, linear interpolation, 0 where a neighbour is outside."""
-    width = a.shape[-1]
-    low = torch.floor(shift)
-    frac = (shift - low)[:, None].to(a.dtype)
-    index = torch.arange(width)[None, :] + low.long()[:, None]
-    inside = (index >= 0) & (index <= width - 2)
-    index = index.clamp(0, width - 2).expand(a.shape[:-2] + index.shape)
-    return (torch.gather(a, -1, index) * (1 - frac) + torch.gather(a, -1, index + 1) * frac) * inside
-
-
-@settings(max_examples=examples(25), deadline=None)
-@given(batch=st.integers(1, 3), rows=st.integers(1, 12), width=st.integers(2, 40),
-       shifts=st.lists(st.floats(-6.0, 6.0, allow_nan=False), min_size=12, max_size=12),
-       pre_padded=st.booleans(), seed=st.integers(0, 2 ** 16))
-def test_shift_rows_equals_a_gather_bit_for_bit(batch, rows, width, shifts, pre_padded, seed):
-    # the second look's band sums read rows through grouped slices instead of a gather: the same
-    # values to the bit, with or without a padded copy made once for several calls
-    from wirenet.plumb.line_sums import _shift_rows
-
-    a = torch.randn(batch, rows, width, generator=torch.Generator().manual_seed(seed))
-    shift = torch.tensor(shifts[:rows], dtype=torch.float32)
-    kwargs = {}
-    if pre_padded:
-        kwargs = dict(padded=torch.nn.functional.pad(a, (8, 8)), before=8)
-    ours = _shift_rows(a, shift, **kwargs)
-    assert torch.equal(ours, _reference_shift_rows(a, shift))
-
-
-@settings(max_examples=examples(25), deadline=None)
-@given(batch=st.integers(1, 3), count=st.integers(1, 60), levels=st.integers(1, 1000),
-       dtype=st.sampled_from([torch.float32, torch.float64]), seed=st.integers(0, 2 ** 16))
-def test_row_median_is_torch_median(batch, count, levels, dtype, seed):
-    # the detector's noise scales take NumPy's selection on the CPU: the same lower median as
-    # torch.median, ties included; with gradients or NaNs it is torch.median itself
-    from wirenet.plumb.blocks import _row_median
-
-    g = torch.Generator().manual_seed(seed)
-    x = torch.randint(0, levels, (batch, count), generator=g).to(dtype) / 7
-    assert torch.equal(_row_median(x), x.median(dim=1).values)
-    x.requires_grad_(True)
-    _row_median(x).sum().backward()
-    assert x.grad is not None and float(x.grad.sum()) == batch
-    y = x.detach().clone()
-    y[0, 0] = float("nan")
-    assert torch.equal(_row_median(y).isnan(), y.median(dim=1).values.isnan())
-    half = x.detach().to(torch.bfloat16)  # no NumPy dtype: torch.median
-    assert torch.equal(_row_median(half), half.median(dim=1).values)
-
-
 @pytest.mark.parametrize("bad", [2, -1, True, 0.5])
 def test_line_sign_changes_must_be_zero_or_one(bad):
     with pytest.raises(ValueError, match="line_sign_changes must be 0 or 1"):
@@ -1285,7 +676,7 @@ def test_a_band_three_pixels_wide_is_not_a_wire(seed):
 
 
 def _fading_line(amplitude: float, seed: int, *, fade: float, x: float = 400.3) -> torch.Tensor:
-    """_faint_line's noise at 800 x 1200 with a line whose amplitude falls as ``exp(-y / (fade H))``
+    """faint_line's noise at 800 x 1200 with a line whose amplitude falls as ``exp(-y / (fade H))``
     down the frame: a wire lit from above."""
     rng = np.random.default_rng(seed)
     height, width = 1200, 800
@@ -1360,7 +751,7 @@ def test_a_wire_below_the_bar_is_taken_where_both_kernels_find_it(seed):
     line_z_min, and the Laplacian's 9.0-12.0 at the same x. Each passes the along-the-height rules
     in its kernel, which is what a wire does and a distractor of one kernel does not, so the lower
     bar of ``line_agreed_z_min`` applies and the wire is found 0.1-0.3 px from its x."""
-    blocks = row_blocks(_faint_line(2.2, seed=seed))
+    blocks = row_blocks(faint_line(2.2, seed=seed))
     alone = plumb_line_from_blocks(blocks, height=600, params=PlumbParams(line_agreed_z_min=None))
     assert not bool(alone["found"][0]) and float(alone["line_z"][0]) < PlumbParams().line_z_min
     agreed = plumb_line_from_blocks(blocks, height=600)
@@ -1373,7 +764,7 @@ def test_a_line_both_kernels_find_has_the_lower_noise_bar():
     reaches z 10.6 and, measured in units of its own noise, stands out by 7.7 (measured): under
     ``line_noise_z_min``, over ``line_agreed_noise_z_min``. With the other kernel's agreement it
     is taken, 0.2 px from the wire; with one noise bar for every line it is not."""
-    blocks = row_blocks(_faint_line(2.2, seed=3, x=400.5))
+    blocks = row_blocks(faint_line(2.2, seed=3, x=400.5))
     params = PlumbParams()
     agreed = line_sum_look(blocks, height=600)
     assert bool(agreed["found"][0]) and abs(float(agreed["x"][0]) - 400.5) < 0.3
@@ -1386,7 +777,7 @@ def test_noise_alone_gives_no_line_that_both_kernels_agree_on():
     """20 frames of white noise (600 x 800, sigma 3), with the lowest bars the agreement allows:
     no line is taken."""
     for seed in range(20):
-        out = plumb_line_from_blocks(row_blocks(_faint_line(0.0, seed=200 + seed)), height=600)
+        out = plumb_line_from_blocks(row_blocks(faint_line(0.0, seed=200 + seed)), height=600)
         assert not bool(out["found"][0]), seed
 
 
@@ -1540,7 +931,7 @@ def test_gradient_of_the_line_sum_look_x_reaches_the_image(turns):
 
 
 def _clipped_scene(seed: int, *, wire_x: float | None = None, amplitude: float = 0.0) -> torch.Tensor:
-    """_faint_line's noise over the left 40 % of the frame; the rest clipped to black (a dark opening)."""
+    """faint_line's noise over the left 40 % of the frame; the rest clipped to black (a dark opening)."""
     rng = np.random.default_rng(seed)
     columns = np.arange(800)
     image = 100 + rng.normal(0, 3, (600, 800))
@@ -1568,47 +959,6 @@ def test_a_frame_mostly_clipped_to_black_measures_lines_against_the_rest(seed):
     lit_look = line_sum_look(row_blocks(_clipped_scene(seed, wire_x=600.3, amplitude=40.0)), height=600)
     # its mean response along the line, in grey levels: a lit wire's several, the noise's best line's a fraction
     assert float(lit_look["amplitude"][0]) > 5 and 0 < float(look["amplitude"][0]) < 0.5
-
-
-def _reference_line_spread(camera: CameraModel | None, width: int, height: int, frames: int,
-                           seed: int, kernel: str = "laplace") -> torch.Tensor:
-    """The spread of the second look's line sums over frames of white noise, measured: ``(T, W)``,
-    in units of the response's own spread (what ``_line_noise`` predicts)."""
-    params = PlumbParams()
-    block = _block_size(width, params)
-    grid, rows_v = (torch.as_tensor(a) for a in _rectifying_grid(camera, height, width, block))
-    generator = torch.Generator().manual_seed(seed)
-    total, batch = 0.0, 50
-    for _ in range(frames // batch):
-        y = 100 + torch.randn(batch, 1, height // block, width, generator=generator)
-        steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
-        response = _ridge_response(y, params, tolerance=params.line_tolerance * 1.4826 * steps.median(dim=1).values,
-                                   signed=True, kernel=kernel)
-        response = response / response[..., 10:-10].std(dim=(1, 2, 3), keepdim=True)
-        rectified = torch.nn.functional.grid_sample(response, grid.expand(batch, -1, -1, -1), align_corners=True)
-        sums = _line_sums(rectified[:, 0], rows_v, y_mid=(height - 1) / 2, max_tilt=params.max_tilt, groups=1)
-        total = total + (sums.sums[:, :, 0].double() ** 2).sum(0)
-    return (total / (frames // batch * batch)).sqrt().float()
-
-
-@pytest.mark.parametrize("kernel", ["laplace", "blurred"])
-@pytest.mark.parametrize("view", ["LtoL", "RtoR", None])
-def test_each_line_noise_is_the_spread_of_its_sum_over_noise(view, kernel):
-    """The predicted spread of every line's sum equals the one measured over 200 frames of white
-    noise, within the measurement's own error (5 % per line at 200 frames; measured: medians of the
-    ratio 0.995-0.997, 1st and 99th percentiles 0.87-0.88 and 1.11-1.12): lines read between pixel
-    columns have less noise than lines along them (2.3x between the extremes with a camera; 1.46x
-    with the blurred kernel, whose taps two pixels apart average fewer anticorrelated neighbours)."""
-    width, height = 400, 300
-    camera = None if view is None else view_camera(view).for_image(width, height)
-    predicted = _line_noise(camera, height, width, _block_size(width, PlumbParams()), PlumbParams().max_tilt, kernel)
-    measured = _reference_line_spread(camera, width, height, frames=200, seed=7, kernel=kernel)
-    inner = (slice(None), slice(12, width - 12))  # the look leaves its edge columns out
-    ratio = (measured / predicted)[inner].numpy()
-    assert 0.98 < np.median(ratio) < 1.02
-    assert 0.85 < np.percentile(ratio, 1) and np.percentile(ratio, 99) < 1.15
-    if view is not None:  # measured: 2.28-2.30x with the Laplacian, 1.46x with the blurred kernel
-        assert float(predicted[inner].max() / predicted[inner].min()) > (2 if kernel == "laplace" else 1.3)
 
 
 def test_a_noise_line_along_pixel_columns_is_not_a_wire():
@@ -1642,7 +992,7 @@ def test_a_noise_line_along_pixel_columns_is_not_a_wire():
 def test_a_faint_wire_stands_out_against_its_own_noise_too(seed, kernel):
     """The faint wire of the second look's tests clears both bars; asked for an impossible
     ``line_noise_z_min``, the look reports it as not found, with the same line and z."""
-    blocks = row_blocks(_faint_line(4.0, seed=seed))
+    blocks = row_blocks(faint_line(4.0, seed=seed))
     params = PlumbParams(line_kernel=kernel)
     look = line_sum_look(blocks, height=600, params=params)
     assert bool(look["found"][0]) and float(look["noise_z"][0]) >= PlumbParams().line_noise_z_min

@@ -258,7 +258,7 @@ def _computed_line_noise(camera: CameraModel | None, height: int, width: int, bl
     three interpolations, and the variance of that weighted sum of Laplacian noise (``|L * w|^2``);
     neighbouring rows that the rectification reads from one raw block row add their covariance.
     Per band tilt and phase, these add up along the lines like the sums. Rows count as equally
-    noisy. ``tests/test_plumb.py`` measures the prediction against 200 frames of noise.
+    noisy. ``tests/test_plumb_line_sums.py`` measures the prediction against 200 frames of noise.
     """
     centre_taps = KERNEL_TAPS[kernel]
     margin = max(centre_taps)  # columns of margin each side of a row's weights: the response's reach
