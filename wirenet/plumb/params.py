@@ -345,10 +345,7 @@ class PlumbParams:
         if not 0 <= self.line_narrowness <= 1:
             raise ValueError(f"line_narrowness must be a share between 0 and 1, got {self.line_narrowness!r}")
         for name in ("line_flank_ratio", "line_shoulder_ratio"):
-            value = getattr(self, name)
-            if value is not None and (isinstance(value, bool) or not (
-                    isinstance(value, (int, float)) and math.isfinite(value) and value > 0)):
-                raise ValueError(f"{name} must be a finite number > 0 or None, got {value!r}")
+            _check_positive_or_none(name, getattr(self, name), "number")
         if self.line_side_lobe is not None and not -1 <= self.line_side_lobe <= 1:
             raise ValueError(f"line_side_lobe must be a share between -1 and 1 or None, got {self.line_side_lobe!r}")
         for name in ("line_fading_top_share", "line_fading_quarter_share"):
@@ -380,13 +377,12 @@ class PlumbParams:
                              f"or None, got {stripes!r}")
         if not (math.isfinite(self.column_pattern_z) and self.column_pattern_z > 0):
             raise ValueError(f"column_pattern_z must be a finite z > 0, got {self.column_pattern_z!r}")
-        if self.hot_pixel_min is not None and (isinstance(self.hot_pixel_min, bool) or not (
-                isinstance(self.hot_pixel_min, (int, float)) and math.isfinite(self.hot_pixel_min)
-                and self.hot_pixel_min > 0)):
-            raise ValueError(f"hot_pixel_min must be a finite number of grey levels > 0 or None, "
-                             f"got {self.hot_pixel_min!r}")
-        if self.hot_spot_min is not None and (isinstance(self.hot_spot_min, bool) or not (
-                isinstance(self.hot_spot_min, (int, float)) and math.isfinite(self.hot_spot_min)
-                and self.hot_spot_min > 0)):
-            raise ValueError(f"hot_spot_min must be a finite number of grey levels > 0 or None, "
-                             f"got {self.hot_spot_min!r}")
+        for name in ("hot_pixel_min", "hot_spot_min"):
+            _check_positive_or_none(name, getattr(self, name), "number of grey levels")
+
+
+def _check_positive_or_none(name: str, value: object, what: str) -> None:
+    """``value`` is None or a finite real number > 0 (not a bool, not a string)."""
+    if value is not None and (isinstance(value, bool) or not (
+            isinstance(value, (int, float)) and math.isfinite(value) and value > 0)):
+        raise ValueError(f"{name} must be a finite {what} > 0 or None, got {value!r}")
