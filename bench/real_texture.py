@@ -300,23 +300,14 @@ def summarise(rows: list[dict], methods: list[str]) -> dict:
 
 
 def plumb_overrides(parser: argparse.ArgumentParser, items: list[str]) -> dict:
-    """``--plumb NAME=VALUE`` items as :class:`wirenet.plumb.PlumbParams` fields (``None`` for None)."""
-    import dataclasses
+    """``--plumb NAME=VALUE`` items as :class:`wirenet.plumb.PlumbParams` fields
+    (:func:`wirenet.plumb.plumb_overrides`), a bad one a usage error."""
+    from wirenet.plumb import plumb_overrides as read_overrides
 
-    from wirenet.plumb import PlumbParams
-
-    fields = {f.name: f for f in dataclasses.fields(PlumbParams)}
-    out = {}
-    for item in items:
-        name, _, value = item.partition("=")
-        if name not in fields or not value:
-            parser.error(f"--plumb {item!r}: expected NAME=VALUE with NAME one of {', '.join(fields)}")
-        default = getattr(PlumbParams(), name)
-        try:
-            out[name] = None if value == "None" else type(default if default is not None else 0.0)(value)
-        except ValueError:
-            parser.error(f"--plumb {item!r}: {value!r} is not a {type(default).__name__}")
-    return out
+    try:
+        return read_overrides(items)
+    except ValueError as exc:
+        parser.error(f"--plumb {exc}")
 
 
 def main() -> None:

@@ -64,8 +64,8 @@ The reported x is contract 3's: the line's x at the middle row ``(H - 1) / 2`` o
 from wirenet.plumb.blocks import row_blocks
 from wirenet.plumb.column_noise import column_gain, column_pattern
 from wirenet.plumb.detector import PlumbLineDetector, detect_plumb, plumb_line, plumb_line_from_blocks
-from wirenet.plumb.params import PlumbParams
+from wirenet.plumb.params import PlumbParams, plumb_overrides
 from wirenet.plumb.second_look import line_sum_look
 
-__all__ = ["PlumbParams", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks",
+__all__ = ["PlumbParams", "plumb_overrides", "plumb_line", "row_blocks", "column_pattern", "column_gain", "plumb_line_from_blocks",
            "line_sum_look", "PlumbLineDetector", "detect_plumb"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Iterable
 
 from wirenet.ops.thin_ridge import KERNEL_TAPS
 
@@ -386,3 +387,40 @@ def _check_positive_or_none(name: str, value: object, what: str) -> None:
     if value is not None and (isinstance(value, bool) or not (
             isinstance(value, (int, float)) and math.isfinite(value) and value > 0)):
         raise ValueError(f"{name} must be a finite {what} > 0 or None, got {value!r}")
+
+
+def plumb_overrides(items: Iterable[str]) -> dict[str, object]:
+    """``NAME=VALUE`` settings, as typed on a command line, as :class:`PlumbParams` fields.
+
+    Each value is read as its field's default is typed (a whole number, a number or a word; a
+    field whose default is None takes a number) and ``None`` as None, so ``["line_sign_changes=1", "hot_pixel_min=None"]`` gives ``{"line_sign_changes":
+    1, "hot_pixel_min": None}``. The settings are checked together as :class:`PlumbParams` checks them.
+
+    Raises:
+        ValueError: an item that is not ``NAME=VALUE``, a name that is not a field, a value
+            that does not read as the field's type, or settings :class:`PlumbParams` refuses;
+            the message names the item (or the field).
+
+    Example:
+        >>> plumb_overrides(["line_sign_changes=1", "hot_pixel_min=None"])
+        {'line_sign_changes': 1, 'hot_pixel_min': None}
+    """
+    fields = [f.name for f in dataclasses.fields(PlumbParams)]
+    defaults = PlumbParams()
+    out: dict[str, object] = {}
+    for item in items:
+        name, equals, text = item.partition("=")
+        if not equals or name not in fields or not text:
+            raise ValueError(f"{item!r}: expected NAME=VALUE with NAME one of {', '.join(fields)}")
+        default = getattr(defaults, name)
+        kind = float if default is None else type(default)
+        if text == "None":
+            out[name] = None
+        else:
+            try:
+                out[name] = kind(text)
+            except ValueError:
+                what = {int: "whole number", float: "number"}.get(kind, kind.__name__)
+                raise ValueError(f"{item!r}: {text!r} is not a {what}") from None
+    PlumbParams(**out)  # the settings' own checks, with their messages
+    return out
