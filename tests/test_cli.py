@@ -90,6 +90,49 @@ def test_detect_default_preset_is_wirenet_on_torch(twin, tmp_path):
         main(["detect", str(twin), "--out", str(tmp_path / "o.csv"), "--engine", "opencv"])  # wirenet needs torch
 
 
+def test_detect_plumb_settings_are_the_detectors(twin, tmp_path):
+    """``--plumb NAME=VALUE`` runs the default detector with those settings: its rows are
+    :func:`wirenet.plumb.detect_plumb`'s with the same :class:`PlumbParams`, and differ from the
+    defaults' where a setting matters (every line's bar out of reach: nothing found)."""
+    import torch
+
+    from wirenet.plumb import PlumbParams, detect_plumb
+    from wirenet.synth import view_camera
+
+    settings = ["line_sign_changes=1", "line_kernel=blurred", "hot_pixel_min=None"]
+    out = tmp_path / "set.csv"
+    assert main(["detect", str(twin), "--out", str(out), "--no-progress", "--no-track", "--plumb", *settings]) == 0
+    params = PlumbParams(line_sign_changes=1, line_kernel="blurred", hot_pixel_min=None)
+    for row in _rows(out):
+        image = cv2.imread(row["path"], cv2.IMREAD_GRAYSCALE)
+        expected, = detect_plumb(torch.from_numpy(image)[None], view_camera(row["view"]), params)
+        assert (row["found"] == "true") == expected.found, row
+        if expected.found:
+            assert abs(float(row["x"]) - expected.x) < 1e-3, row
+    unreachable = tmp_path / "none.csv"
+    assert main(["detect", str(twin), "--out", str(unreachable), "--no-progress", "--no-track",
+                 "--plumb", "z_min=1e9", "line_z_min=None"]) == 0
+    assert not any(r["found"] == "true" for r in _rows(unreachable))
+    default = tmp_path / "default.csv"
+    assert main(["detect", str(twin), "--out", str(default), "--no-progress", "--no-track"]) == 0
+    assert any(r["found"] == "true" for r in _rows(default))
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--plumb", "nope=1"], "--plumb 'nope=1': expected NAME=VALUE with NAME one of block_rows"),
+    (["--plumb", "z_min"], "--plumb 'z_min': expected NAME=VALUE"),
+    (["--plumb", "block_rows=x"], "--plumb 'block_rows=x': 'x' is not a whole number"),
+    (["--plumb", "line_sign_changes=2"], "line_sign_changes must be 0 or 1, got 2"),
+    (["--preset", "gch", "--plumb", "z_min=5"], "--plumb sets the wirenet preset's detector; it does not go with "
+                                                "--preset gch"),
+])
+def test_bad_plumb_settings_give_clear_messages(twin, tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as exc:
+        main(["detect", str(twin), "--out", str(tmp_path / "r.csv"), "--no-progress", *argv])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "r.csv").exists()
+
+
 def test_detect_bad_files_get_error_rows(tmp_path):
     good = (np.random.default_rng(0).random((75, 100)) * 255).astype(np.uint8)
     cv2.imwrite(str(tmp_path / "good.png"), good)

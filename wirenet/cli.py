@@ -92,6 +92,10 @@ def build_parser() -> argparse.ArgumentParser:
     detect.add_argument("--threads", type=_positive_int, default=1,
                         help="torch CPU threads (default 1: the detector's tensors are small and memory-bound, "
                              "and OpenMP threads that wait on a busy core cost more than they save)")
+    detect.add_argument("--plumb", nargs="+", default=None, metavar="NAME=VALUE",
+                        help="settings of the default detector (wirenet.plumb.PlumbParams; docs/detector.md has "
+                             "each one's measurements), e.g. line_sign_changes=1 or hot_pixel_min=None; None for "
+                             "None (--preset wirenet only; a resumed run needs the same settings)")
     detect.add_argument("--out", required=True, type=Path, help="results CSV; an existing one is resumed")
     detect.add_argument("--batch-size", type=_positive_int, default=8,
                         help="images per engine call; their rows are made durable together (default 8)")
@@ -239,13 +243,21 @@ def _detect(args, parser) -> int:
             preset = load_params(args.params).get("name") or preset  # names the rows' preset column
         except ValueError as exc:
             return _fail(parser, str(exc))
+    plumb = None
+    if args.plumb is not None:
+        from wirenet.plumb import PlumbParams, plumb_overrides
+
+        try:
+            plumb = PlumbParams(**plumb_overrides(args.plumb))
+        except ValueError as exc:
+            return _fail(parser, f"--plumb {exc}")
     start = time.perf_counter()
     try:
         summary = run_detect(args.paths, out=args.out, preset=preset, engine=args.engine, device=args.device,
                              camera=camera, view=args.view, batch_size=args.batch_size, workers=args.workers,
                              overlays=args.overlays, overlay_which=args.overlay_which,
                              progress=not args.no_progress, log=lambda m: print(m, file=sys.stderr),
-                             params=args.params, track=not args.no_track, segments=args.segments)
+                             params=args.params, track=not args.no_track, segments=args.segments, plumb=plumb)
     except (DataError, ValueError) as exc:
         return _fail(parser, str(exc))
     seconds = time.perf_counter() - start

@@ -62,7 +62,8 @@ class RunSummary:
 
 
 def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
-                params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv") -> Engine:
+                params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv",
+                plumb=None) -> Engine:
     """The batched detector of ``preset`` on ``engine``.
 
     ``opencv`` runs :mod:`wirenet.reference` image by image (the paper's presets only);
@@ -72,7 +73,12 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
     torch only, ``preset`` unused). ``track``: the plumb-line detector's sequence prior
     (:mod:`wirenet.track`). ``segments``: the torch pipeline's lines stage for the paper's
     presets (:data:`wirenet.pipeline.SEGMENTS`; ``"opencv"`` gives the reference's answer).
+    ``plumb``: the plumb-line detector's settings (:class:`wirenet.plumb.PlumbParams`; the
+    defaults where None), for the ``wirenet`` preset only.
     """
+    if plumb is not None and (params is not None or preset != "wirenet"):
+        raise ValueError("--plumb sets the wirenet preset's detector; it does not go with "
+                         + ("--params" if params is not None else f"--preset {preset}"))
     if params is not None:
         if engine != "torch":
             raise ValueError(f"--params runs on --engine torch, not {engine!r}")
@@ -99,7 +105,7 @@ def make_engine(preset: str, engine: str = "torch", *, device: str = "cpu",
     if device.startswith("cuda") and not torch.cuda.is_available():
         raise ValueError(f"--device {device}: CUDA is not available on this machine")
     if preset == "wirenet":
-        return PlumbEngine(device, track=track)
+        return PlumbEngine(device, track=track, params=plumb)
     try:
         from wirenet.pipeline import build_pipeline, detect_batch
     except ImportError:  # the torch pipeline of the paper's presets is not part of this build
@@ -398,7 +404,8 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
                view: str | None = None, batch_size: int = 8, workers: int | None = None, progress: bool = True,
                overlays: str | os.PathLike | None = None, overlay_which: str = "missed",
                log: Callable[[str], None] = print, detector: Engine | None = None,
-               params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv") -> RunSummary:
+               params: str | os.PathLike | None = None, track: bool = True, segments: str = "opencv",
+               plumb=None) -> RunSummary:
     """Detect the wire in every image under ``paths`` and append one row per file to ``out``.
 
     Args:
@@ -424,6 +431,9 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
         segments: the torch engine's lines stage for the paper's presets: ``"opencv"``
             (``cv2.HoughLinesP`` bit for bit, the opencv engine's answer) or ``"tensor"`` (faster
             on dense edge maps, not OpenCV's segments; see :class:`wirenet.pipeline.PaperSegments`).
+        plumb: the default detector's settings, a :class:`wirenet.plumb.PlumbParams` (``wirenet``
+            preset only; None: its defaults). The rows do not record them: give a resumed run
+            the same settings.
 
     Rows are written in the order of the file list (folders depth first, names sorted), whatever
     the number of workers. The workers are fresh interpreters that import the main script: a
@@ -446,7 +456,7 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
     if int(workers) != workers or workers < 0:
         raise ValueError(f"workers must be a non-negative integer, got {workers!r}")
     detector = detector or make_engine(preset, engine, device=device, params=params, track=track,
-                                       segments=segments)
+                                       segments=segments, plumb=plumb)
     summary = RunSummary()
     overlay_jobs: list[tuple[str, CameraModel, str]] = []  # the batch's images that may get an overlay
 
