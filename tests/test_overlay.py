@@ -104,6 +104,20 @@ def test_evidence_peaks_at_the_wire(wire):
         compute_evidence(image, camera=camera, preset="nope")
 
 
+def test_the_wirenet_evidence_follows_the_detectors_settings(wire):
+    """``plumb`` (``wirenet detect --plumb``) reaches the ridge points the picture shows: a higher
+    bar for a point leaves fewer of them, and the defaults' evidence is that of ``PlumbParams()``."""
+    from wirenet.plumb import PlumbParams
+
+    camera, image, _ = wire
+    default = compute_evidence(image, camera=camera, preset="wirenet")
+    same = compute_evidence(image, camera=camera, preset="wirenet", plumb=PlumbParams())
+    assert np.array_equal(default.xs, same.xs) and np.array_equal(default.weights, same.weights)
+    stricter = PlumbParams(point_snr=3 * PlumbParams().point_snr)
+    strict = compute_evidence(image, camera=camera, preset="wirenet", plumb=stricter)
+    assert 0 < strict.xs.size < default.xs.size
+
+
 def test_full_size_frame_is_downscaled_and_the_file_small(tmp_path):
     camera = _camera(2000, 1500)
     image = wire_image(camera, 600.0, shape=(1500, 2000), contrast=40)

@@ -502,7 +502,8 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
             if overlays is not None:  # after the rows are durable: a failed picture costs no row
                 found = {row["path"]: row for row in batch_rows}
                 for path, matched, file_view in overlay_jobs:
-                    summary.overlays += _overlay(overlays, overlay_which, found[path], matched, preset, file_view, log)
+                    summary.overlays += _overlay(overlays, overlay_which, found[path], matched, preset, file_view, log,
+                                                 plumb)
                 overlay_jobs.clear()
             bar.update(len(batch_rows))
             bar.set_postfix(found=summary.found, errors=summary.errors, refresh=False)
@@ -547,7 +548,7 @@ def run_detect(paths: Sequence[str | os.PathLike], *, out: str | os.PathLike, pr
 
 
 def _overlay(folder, which: str, row: dict, camera: CameraModel, preset: str, view: str,
-             log: Callable[[str], None]) -> int:
+             log: Callable[[str], None], plumb=None) -> int:
     """Write the overlay of one result row when ``which`` selects it; 1 if written."""
     import fnmatch
 
@@ -559,7 +560,7 @@ def _overlay(folder, which: str, row: dict, camera: CameraModel, preset: str, vi
 
     detection = Detection(found, float(row["x"]) if found else None, float(row["score"]) if row["score"] else None)
     try:
-        write_overlay(folder, row["path"], camera=camera, detection=detection, preset=preset, view=view)
+        write_overlay(folder, row["path"], camera=camera, detection=detection, preset=preset, view=view, plumb=plumb)
     except Exception as exc:  # a picture is a by-product: say so and go on
         log(f"warning: {row['path']}: no overlay ({exc})")
         return 0

@@ -93,7 +93,8 @@ class Evidence:
     what: str
 
 
-def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, view: str | None = None) -> Evidence:
+def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, view: str | None = None,
+                     plumb=None) -> Evidence:
     """Recompute the x-evidence of ``preset``'s averaging head on one raw grey image.
 
     Args:
@@ -101,6 +102,8 @@ def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, vie
         camera: its camera (scaled to the image here).
         preset: ``wirenet`` or one of the paper's (``gch``, ``gsch``, ``gech``, ``fch``).
         view: picks the paper's per-view parameters (default: RtoR's, as ``wirenet detect`` does).
+        plumb: the ``wirenet`` preset's settings, a :class:`wirenet.plumb.PlumbParams` (None: its
+            defaults), as ``wirenet detect --plumb`` gave them.
 
     Returns:
         :class:`Evidence`.
@@ -125,16 +128,16 @@ def compute_evidence(image: np.ndarray, *, camera: CameraModel, preset: str, vie
                         f"x of vertical HoughLinesP segments ({len(debug.xs)}), window shaded")
     if preset != "wirenet":
         raise ValueError(f"preset {preset!r}: choose wirenet or one of {', '.join(paper.METHODS)}")
-    return _plumb_evidence(image, camera)
+    return _plumb_evidence(image, camera, plumb)
 
 
-def _plumb_evidence(image: np.ndarray, camera: CameraModel) -> Evidence:
+def _plumb_evidence(image: np.ndarray, camera: CameraModel, params=None) -> Evidence:
     import torch
 
     from wirenet.plumb import PlumbParams, plumb_line, row_blocks
     from wirenet.plumb.blocks import _block_size, _ridge_response
 
-    params = PlumbParams()
+    params = PlumbParams() if params is None else params
     tensor = torch.from_numpy(np.ascontiguousarray(image))[None, None]
     with torch.no_grad():
         tilt = float(plumb_line(tensor, camera, params=params)["tilt"][0])
@@ -227,7 +230,7 @@ def _stretch(crop: np.ndarray) -> tuple[np.ndarray, float]:
 
 def render_overlay(image: np.ndarray, *, camera: CameraModel, detection: Detection, preset: str,
                    view: str | None = None, label_x: float | None = None, label_tilt: float = 0.0,
-                   evidence: Evidence | None = None, title: str = "") -> np.ndarray:
+                   evidence: Evidence | None = None, title: str = "", plumb=None) -> np.ndarray:
     """The overlay picture of one detection (see the module's docstring for its parts).
 
     Args:
@@ -241,6 +244,7 @@ def render_overlay(image: np.ndarray, *, camera: CameraModel, detection: Detecti
         evidence: the evidence to show; computed with :func:`compute_evidence` when ``None``.
             Its failure is written into the picture instead of raised.
         title: first line of the header (e.g. the file's path).
+        plumb: the ``wirenet`` preset's settings for :func:`compute_evidence` (None: its defaults).
 
     Returns:
         ``(h, w, 3)`` uint8 in OpenCV's BGR order (write it with ``cv2.imencode``).
@@ -275,7 +279,7 @@ def render_overlay(image: np.ndarray, *, camera: CameraModel, detection: Detecti
         raise OverlayError(str(exc)) from None
     if evidence is None:
         try:
-            evidence = compute_evidence(gray, camera=camera, preset=preset, view=view)
+            evidence = compute_evidence(gray, camera=camera, preset=preset, view=view, plumb=plumb)
         except Exception as exc:  # noqa: BLE001 -- the picture is still useful without the histogram: say why it is missing
             evidence_note = f"evidence unavailable: {type(exc).__name__}: {exc}"
             evidence = None
@@ -386,14 +390,14 @@ def overlay_name(path: str | os.PathLike, *, preset: str = "", suffix: str = ".j
 def write_overlay(out_dir: str | os.PathLike, path: str | os.PathLike, image: np.ndarray | None = None, *,
                   camera: CameraModel, detection: Detection, preset: str, view: str | None = None,
                   label_x: float | None = None, label_tilt: float = 0.0, evidence: Evidence | None = None,
-                  fmt: str = "jpg", quality: int = 85) -> Path:
+                  fmt: str = "jpg", quality: int = 85, plumb=None) -> Path:
     """Render the overlay of ``path`` and write it into ``out_dir`` under :func:`overlay_name`.
 
     Args:
         out_dir: the folder (created).
         path: the image file the detection belongs to (names the overlay; read when ``image`` is None).
         image: its decoded ``(H, W)`` uint8 frame, if already in memory.
-        camera, detection, preset, view, label_x, label_tilt, evidence: see :func:`render_overlay`.
+        camera, detection, preset, view, label_x, label_tilt, evidence, plumb: see :func:`render_overlay`.
         fmt: ``jpg`` (small: about 100-200 KB at 4000 x 3000) or ``png``.
         quality: JPEG quality.
 
@@ -419,7 +423,8 @@ def write_overlay(out_dir: str | os.PathLike, path: str | os.PathLike, image: np
         image = read_gray(path)  # ImageError names the file and the reason
     try:
         picture = render_overlay(image, camera=camera, detection=detection, preset=preset, view=view,
-                                 label_x=label_x, label_tilt=label_tilt, evidence=evidence, title=os.fspath(path))
+                                 label_x=label_x, label_tilt=label_tilt, evidence=evidence, title=os.fspath(path),
+                                 plumb=plumb)
     except OverlayError as exc:
         raise OverlayError(f"{path}: {exc}") from None
     if fmt == "png":
