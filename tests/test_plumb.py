@@ -266,23 +266,65 @@ def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
     image[:330, 400] += 3.0
     image[330:, 400] -= 3.0
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    from wirenet.plumb.blocks import _block_size
+    from wirenet.plumb.second_look import _kernels_look
+
     laplace = PlumbParams(line_kernel="laplace")
+    laplace_turning = dataclasses.replace(laplace, line_sign_changes=1)
     one_sign = line_sum_look(blocks, height=600, params=laplace)
-    look = line_sum_look(blocks, height=600, params=dataclasses.replace(laplace, line_sign_changes=1))
-    assert bool(look["found"][0]) and bool(look["sign_changed"][0]) and abs(float(look["x"][0]) - 400) < 0.3
-    assert float(one_sign["z"][0]) < 0.5 * float(look["z"][0])
-    assert float(look["z"][0]) >= 1.5 * TURNING.line_changed_z_min
-    look = line_sum_look(blocks, height=600, params=TURNING)
-    assert bool(look["found"][0]) and bool(look["sign_changed"][0]) and abs(float(look["x"][0]) - 400) < 0.3
-    assert float(look["z"][0]) >= 1.5 * TURNING.line_changed_z_min
+    turned = _kernels_look(blocks, 600, None, laplace_turning, _block_size(800, laplace))  # both hypotheses
+    assert bool(turned["found"][0]) and bool(turned["sign_changed"][0]) and abs(float(turned["x"][0]) - 400) < 0.3
+    assert float(one_sign["z"][0]) < 0.5 * float(turned["z"][0])
+    assert float(turned["z"][0]) >= 1.5 * TURNING.line_changed_z_min
+    # The option turns the line only where one sign finds none (seeds 0 and 2: z 10.8 and 12.3);
+    # seed 1's one-sign line, z 14.5 and 0.007 px off, stands as it is.
+    look = line_sum_look(blocks, height=600, params=laplace_turning)
+    assert bool(look["found"][0]) and abs(float(look["x"][0]) - 400) < 0.3
+    if bool(one_sign["found"][0]):
+        assert all(torch.equal(look[key], one_sign[key]) for key in one_sign)
+    else:
+        assert all(torch.equal(look[key], turned[key]) for key in ("found", "x", "z", "sign_changed"))
+    # With both kernels the default's blurred look already finds it (placed as turned), and the
+    # option, which tries a change of sign only where one sign finds nothing, gives that answer.
     default = line_sum_look(blocks, height=600)
     assert bool(default["found"][0]) and abs(float(default["x"][0]) - 400) < 0.3
+    look = line_sum_look(blocks, height=600, params=TURNING)
+    assert all(torch.equal(look[key], default[key]) for key in ("found", "x", "tilt", "z", "sign_changed"))
     # the same wire of one sign: the change of sign costs it nothing
     image[330:, 400] += 6.0
     plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600, params=TURNING)
     plain_one_sign = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
     assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - 400) < 0.3
     assert abs(float(plain["x"][0]) - float(plain_one_sign["x"][0])) < 1e-3
+
+
+@pytest.mark.parametrize("bright, dark, share, seed", [(1.5, 1.0, 0.7, 0), (2.0, 0.5, 0.5, 2)])
+def test_a_change_of_sign_is_tried_only_where_one_sign_finds_nothing(bright, dark, share, seed):
+    """A faint wire, +``bright`` grey levels x pixels over the top ``share`` of the height and
+    -``dark`` below, that one sign finds (z 9.2-9.3, both kernels agreeing; within 1 px). Looked at
+    with both hypotheses at once, its line is the likelier one, the turned one (z 13.6-14.8), judged by the
+    turned bar of 18: lost, as twin seed 26457's LtoR session 3 frame 459 was. The option looks
+    with a change of sign only where one sign finds nothing, so it keeps the default's answer."""
+    from wirenet.plumb.blocks import _block_size
+    from wirenet.plumb.second_look import _kernels_look
+
+    rng = np.random.default_rng(seed)
+    image = 100 + 3 * rng.standard_normal((600, 800))
+    rows = int(600 * share)
+    image[:rows, 400] += bright
+    image[rows:, 400] -= dark
+    blocks = row_blocks(torch.from_numpy(image).float()[None, None])
+    default = line_sum_look(blocks, height=600)
+    assert bool(default["found"][0]) and abs(float(default["x"][0]) - 400) < 1
+    both_at_once = _kernels_look(blocks, 600, None, TURNING, _block_size(800, TURNING))
+    assert not bool(both_at_once["found"][0]) and bool(both_at_once["sign_changed"][0])
+    assert float(both_at_once["z"][0]) < TURNING.line_changed_z_min
+    look = line_sum_look(blocks, height=600, params=TURNING)
+    assert all(torch.equal(look[key], default[key]) for key in default)
+    # through the whole detector too
+    frame = torch.from_numpy(image).float()[None, None]
+    whole, whole_turning = plumb_line(frame, None), plumb_line(frame, None, params=TURNING)
+    assert bool(whole["found"][0]) and all(torch.equal(whole[key], whole_turning[key]) for key in ("found", "x", "z"))
 
 
 @pytest.mark.parametrize("kernel", ["laplace", "blurred"])

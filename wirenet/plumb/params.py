@@ -129,15 +129,18 @@ class PlumbParams:
             put 0.94-1.0 of their sum in one quarter; fading wires that 0.65 rejected, 0.69-0.74.
         line_top_share: nor may the quarter of the height's bands (of 8 block rows) with the
             largest parts, wherever they are: a crack across a quarter's border.
-        line_sign_changes: 1: the second look also tries every line with its sign changed once,
-            at one of the 7 borders between eighths of the height, and takes the likelier of the
-            two hypotheses (each in robust standard deviations of its own profile over the frame).
-            Steel is specular: a wire can be brighter than the wall where it catches the light
-            and darker lower down, and then its signed sum cancels. Off (0) by default: measured
-            on cached twin and wall frames, it found 5 more of 436 twin wires (none lost) and the
-            same wires on 448 photographed walls, but it also took a rope scene without a wire
-            for one (LtoR session 3, z 51.4) in 1,920 twin frames without a wire, where one sign
-            takes none of them (docs/detector.md, "A wire whose sign changes").
+        line_sign_changes: 1: where the second look with one sign all the way down finds no
+            line, it looks again, trying every line also with its sign changed once, at one of
+            the 7 borders between eighths of the height, each line the likelier of its two
+            hypotheses (each in robust standard deviations of its own profile over the frame),
+            and takes a line whose sign changes. Steel is specular: a wire can be brighter than
+            the wall where it catches the light and darker lower down, and then its signed sum
+            cancels. Every line the default finds stays as it is. Off (0) by default: measured
+            on cached twin and wall frames, it found 5 more of 436 twin wires and the same wires
+            on 448 photographed walls, but it also took a rope scene without a wire for one
+            (LtoR session 3, z 51.4) in 1,920 twin frames without a wire, where one sign takes
+            none of them (docs/detector.md, "A wire whose sign changes", and "A change of sign
+            only where one sign finds nothing" for the fallback's figures).
         line_changed_z_min: the bar for a line whose sign changes (with ``line_sign_changes=1``):
             it is one of 8 tried per x0, so noise reaches higher on it. Sharing ``line_z_min``'s
             14, two of 320 twin frames without a wire gave such a line at z 14.1 and 15.2; the

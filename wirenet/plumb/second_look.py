@@ -60,7 +60,21 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     with both kernels, per image the found line that clears ``line_z_min`` (or
     ``line_changed_z_min``) by most. ``looked``: :func:`_both_looks`' states of these images,
     taken instead of computing a kernel's look again where it holds the same lines and rules
-    (:func:`_as_second_look`)."""
+    (:func:`_as_second_look`).
+
+    With ``line_sign_changes=1`` the look with one change of sign is a fallback: it looks again,
+    allowing the change, only at the images where the one-sign look finds no line, so the option
+    keeps every line the default finds, placed as the default places it."""
+    if params.line_sign_changes:
+        return _second_look_then_turned(y, height, camera, params, block, looked=looked)
+    return _kernels_look(y, height, camera, params, block, looked=looked)
+
+
+def _kernels_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                  block: int, *, looked: list[dict] | None = None) -> dict[str, torch.Tensor]:
+    """:func:`_second_look` with ``params`` as they are: each kernel's look, and between them the
+    line that clears its bar by most. With ``line_sign_changes=1`` each x0's line is the likelier
+    of its two hypotheses."""
     # Both kernels: the blurred one sees a wire spread over two pixels, the Laplacian a sharp one on
     # a wall whose grain is a few pixels across (docs/detector.md, "The second look's kernel").
     kernels = ("laplace", "blurred") if params.line_kernel == "both" else (params.line_kernel,)
@@ -92,6 +106,31 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
 
 
+def _second_look_then_turned(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
+                             block: int, *, looked: list[dict] | None) -> dict[str, torch.Tensor]:
+    """:func:`_second_look` with one sign all the way down, then, where it finds no line, the look
+    whose lines may also change their sign once (``params.line_sign_changes=1``), whose lines with
+    a change of sign are taken there.
+
+    Both hypotheses in one look made each x0's line the likelier of the two, judged by that one's
+    bar and rules: a wire whose one-sign line passes at z 14-18 was lost where its turned line
+    stood out more but under its bar of 18 (twin seed 26457, LtoR session 3, frame 459).
+    """
+    look = _kernels_look(y, height, camera, dataclasses.replace(params, line_sign_changes=0), block, looked=looked)
+    miss = torch.nonzero(~look["found"], as_tuple=True)[0]
+    if miss.numel() == 0:
+        return look
+    turned = _kernels_look(y[miss], height, camera, params, block)
+    take = turned["found"] & turned["sign_changed"]
+    if not bool(take.any()):
+        return look
+    at = miss[take]
+    out = {key: value.clone() for key, value in look.items()}
+    for key, value in turned.items():
+        out[key][at] = value[take].to(out[key].dtype)
+    return out
+
+
 #: A line of the second look counts as there for the votes' checks from this z on (the blurred
 #: kernel's narrowness is measured from here too).
 _LOOKS_FROM_Z = 5.0
@@ -101,10 +140,12 @@ def _both_looks(y: torch.Tensor, height: int, camera: CameraModel | None, params
                 block: int) -> list[dict]:
     """Both kernels' lines of the second look (:func:`_look_lines`), the Laplacian's first, each
     passing its rules from z ``_LOOKS_FROM_Z`` on: only which lines pass is asked, not their bars
-    (``line_z_min`` may be None: the look is off)."""
+    (``line_z_min`` may be None: the look is off). With one sign all the way down, whatever
+    ``line_sign_changes`` says: the votes' checks were measured on those lines, and the second
+    look reuses these states for its one-sign look."""
     states: list[dict] = []
     for kernel in ("laplace", "blurred"):
-        p = dataclasses.replace(params, line_kernel=kernel, line_z_min=_LOOKS_FROM_Z)
+        p = dataclasses.replace(params, line_kernel=kernel, line_z_min=_LOOKS_FROM_Z, line_sign_changes=0)
         states.append(_look_lines(y, height, camera, p, block, narrow_from=_LOOKS_FROM_Z,
                                   laplace=states[0] if states else None))
     return states
