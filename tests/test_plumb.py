@@ -272,7 +272,7 @@ def test_a_wire_that_turns_from_bright_to_dark_is_found(seed):
     laplace = PlumbParams(line_kernel="laplace")
     laplace_turning = dataclasses.replace(laplace, line_sign_changes=1)
     one_sign = line_sum_look(blocks, height=600, params=laplace)
-    turned = _kernels_look(blocks, 600, None, laplace_turning, _block_size(800, laplace))  # both hypotheses
+    turned, _ = _kernels_look(blocks, 600, None, laplace_turning, _block_size(800, laplace))  # both hypotheses
     assert bool(turned["found"][0]) and bool(turned["sign_changed"][0]) and abs(float(turned["x"][0]) - 400) < 0.3
     assert float(one_sign["z"][0]) < 0.5 * float(turned["z"][0])
     assert float(turned["z"][0]) >= 1.5 * TURNING.line_changed_z_min
@@ -316,7 +316,7 @@ def test_a_change_of_sign_is_tried_only_where_one_sign_finds_nothing(bright, dar
     blocks = row_blocks(torch.from_numpy(image).float()[None, None])
     default = line_sum_look(blocks, height=600)
     assert bool(default["found"][0]) and abs(float(default["x"][0]) - 400) < 1
-    both_at_once = _kernels_look(blocks, 600, None, TURNING, _block_size(800, TURNING))
+    both_at_once, _ = _kernels_look(blocks, 600, None, TURNING, _block_size(800, TURNING))
     assert not bool(both_at_once["found"][0]) and bool(both_at_once["sign_changed"][0])
     assert float(both_at_once["z"][0]) < TURNING.line_changed_z_min
     look = line_sum_look(blocks, height=600, params=TURNING)

@@ -67,14 +67,16 @@ def _second_look(y: torch.Tensor, height: int, camera: CameraModel | None, param
     keeps every line the default finds, placed as the default places it."""
     if params.line_sign_changes:
         return _second_look_then_turned(y, height, camera, params, block, looked=looked)
-    return _kernels_look(y, height, camera, params, block, looked=looked)
+    return _kernels_look(y, height, camera, params, block, looked=looked)[0]
 
 
 def _kernels_look(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
-                  block: int, *, looked: list[dict] | None = None) -> dict[str, torch.Tensor]:
+                  block: int, *, looked: list[dict] | None = None,
+                  like: list[dict] | None = None) -> tuple[dict[str, torch.Tensor], list[dict]]:
     """:func:`_second_look` with ``params`` as they are: each kernel's look, and between them the
-    line that clears its bar by most. With ``line_sign_changes=1`` each x0's line is the likelier
-    of its two hypotheses."""
+    line that clears its bar by most; with its kernels' :func:`_look_lines` states. With
+    ``line_sign_changes=1`` each x0's line is the likelier of its two hypotheses. ``like``: states
+    of the same images and kernels whose rectified responses these looks take again."""
     # Both kernels: the blurred one sees a wire spread over two pixels, the Laplacian a sharp one on
     # a wall whose grain is a few pixels across (docs/detector.md, "The second look's kernel").
     kernels = ("laplace", "blurred") if params.line_kernel == "both" else (params.line_kernel,)
@@ -86,7 +88,8 @@ def _kernels_look(y: torch.Tensor, height: int, camera: CameraModel | None, para
         laplace = states[0] if states and kernels[0] == "laplace" else None
         earlier = None if looked is None else _as_second_look(looked, p, narrow_from)
         states.append(earlier if earlier is not None else
-                      _look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace))
+                      _look_lines(y, height, camera, p, block, narrow_from=narrow_from, laplace=laplace,
+                                  like=None if like is None else like[len(states)]))
     agreed = _agreement(states, params) if agreeing else [None] * len(states)
     looks = []
     for state, p, agreed_lines in zip(states, each, agreed):
@@ -96,14 +99,14 @@ def _kernels_look(y: torch.Tensor, height: int, camera: CameraModel | None, para
             look = _placed_as_turned(look, state, p, laplace=laplace)
         looks.append(look)
     if len(looks) == 1:
-        return looks[0]
+        return looks[0], states
     # Between the kernels, by the margin over the bar each line has without the other kernel's
     # agreement: a line found in both keeps the kernel it had before that rule.
     margins = torch.stack([torch.where(look["found"], look["z"] - torch.where(
         look["sign_changed"], params.line_changed_z_min, params.line_z_min), torch.full_like(look["z"], -math.inf))
         for look in looks])
     take = margins.argmax(dim=0)  # the Laplacian's where neither finds a line
-    return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}
+    return {key: torch.where(take.bool(), looks[1][key], looks[0][key]) for key in looks[0]}, states
 
 
 def _second_look_then_turned(y: torch.Tensor, height: int, camera: CameraModel | None, params: PlumbParams,
@@ -115,12 +118,15 @@ def _second_look_then_turned(y: torch.Tensor, height: int, camera: CameraModel |
     Both hypotheses in one look made each x0's line the likelier of the two, judged by that one's
     bar and rules: a wire whose one-sign line passes at z 14-18 was lost where its turned line
     stood out more but under its bar of 18 (twin seed 26457, LtoR session 3, frame 459).
+    The turned look takes the one-sign look's rectified responses again.
     """
-    look = _kernels_look(y, height, camera, dataclasses.replace(params, line_sign_changes=0), block, looked=looked)
+    look, states = _kernels_look(y, height, camera, dataclasses.replace(params, line_sign_changes=0), block,
+                                 looked=looked)
     miss = torch.nonzero(~look["found"], as_tuple=True)[0]
     if miss.numel() == 0:
         return look
-    turned = _kernels_look(y[miss], height, camera, params, block)
+    turned, _ = _kernels_look(y[miss], height, camera, params, block,
+                              like=[_state_rows(state, miss) for state in states])
     take = turned["found"] & turned["sign_changed"]
     if not bool(take.any()):
         return look
