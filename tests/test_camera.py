@@ -65,8 +65,23 @@ def test_resolve_preset_file_and_nonsense(tmp_path):
     path = tmp_path / "x.json"
     CameraModel.preset("C4").save(path)
     assert CameraModel.resolve(str(path)).fx == paper.CAMERAS_TABLE_II["C4"]["fx"]
-    with pytest.raises(CameraError, match="neither a preset"):
+    with pytest.raises(CameraError, match="neither a preset .*'none' nor an existing JSON file"):
         CameraModel.resolve("C9")
+
+
+@pytest.mark.parametrize("spec", ["none", "None", "NONE"])
+def test_none_takes_images_as_they_are(spec):
+    """``--camera none``: no distortion and no size, so any image is taken as it is and its
+    pixels stay where they are."""
+    camera = CameraModel.resolve(spec)
+    assert camera == CameraModel.without_distortion() and camera.name == "none"
+    assert not camera.dist_coeffs.any() and camera.size is None
+    assert camera.for_image(1920, 1080) is camera and camera.for_image(75, 100) is camera
+    u, v = np.meshgrid(np.linspace(-50.0, 4050.0, 7), np.linspace(0.0, 1079.0, 5))
+    for out, expected in zip(camera.undistort_pixels(u, v), (u, v)):
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-9)
+    for out, expected in zip(camera.distort_pixels(u, v), (u, v)):
+        np.testing.assert_allclose(out, expected, rtol=0, atol=1e-9)
 
 
 def test_scaling_matches_resized_projection():

@@ -148,6 +148,23 @@ def test_detect_bad_files_get_error_rows(tmp_path):
     assert "not the same camera" in rows["square.png"]["error"]
 
 
+def test_camera_none_takes_an_undistorted_image_of_any_size(tmp_path):
+    """An image already undistorted, 16:9, with a plumb line at x 611.4: the view's camera (4:3)
+    refuses it with the reason in its row; ``--camera none`` takes it as it is and finds the line."""
+    rng = np.random.default_rng(3)
+    columns = np.arange(960)
+    line = np.exp(-0.5 * ((columns - 611.4) / 0.6) ** 2)
+    image = 100 + rng.normal(0, 3, (540, 960)) + 40 * line / line.sum()
+    cv2.imwrite(str(tmp_path / "plumb.png"), np.clip(np.rint(image), 0, 255).astype(np.uint8))
+    refused, taken = tmp_path / "refused.csv", tmp_path / "taken.csv"
+    assert main(["detect", str(tmp_path / "plumb.png"), "--out", str(refused), "--no-progress"]) == 0
+    assert "not the same camera" in _rows(refused)[0]["error"]
+    assert main(["detect", str(tmp_path / "plumb.png"), "--camera", "none", "--out", str(taken), "--no-progress"]) == 0
+    row = _rows(taken)[0]
+    assert row["error"] == "" and row["found"] == "true" and row["camera"] == "none"
+    assert abs(float(row["x"]) - 611.4) < 0.1
+
+
 def test_bad_arguments_give_clear_messages(tmp_path, capsys):
     with pytest.raises(SystemExit) as exc:
         main(["detect", str(tmp_path / "missing"), "--out", str(tmp_path / "r.csv")])

@@ -96,6 +96,22 @@ class CameraModel:
         return cls(**paper.CAMERAS_TABLE_II[key], width=width, height=height, name=key)
 
     @classmethod
+    def without_distortion(cls) -> "CameraModel":
+        """A camera whose images are taken as they are: no distortion and no size.
+
+        For images already undistorted, or from a lens whose distortion is negligible where no
+        calibration is at hand (``--camera none``): undistortion leaves every pixel where it is
+        (``K`` is then irrelevant: the unit matrix here), any image size is accepted, and a
+        detection's x is the image's own x at its middle row.
+
+        Example:
+            >>> cam = CameraModel.without_distortion()
+            >>> cam.name, cam.for_image(1920, 1080) is cam, bool(cam.dist_coeffs.any())
+            ('none', True, False)
+        """
+        return cls(fx=1.0, fy=1.0, cx=0.0, cy=0.0, name="none")
+
+    @classmethod
     def from_dict(cls, data: dict[str, Any], *, source: str = "camera") -> "CameraModel":
         """Build from a contract-2 mapping; ``source`` names the file in error messages."""
         if not isinstance(data, dict):
@@ -140,13 +156,16 @@ class CameraModel:
 
     @classmethod
     def resolve(cls, spec: str | Path) -> "CameraModel":
-        """``C1``..``C4`` or a path to a JSON file (what ``--camera`` takes)."""
+        """``C1``..``C4``, ``none`` (:meth:`without_distortion`) or a path to a JSON file (what
+        ``--camera`` takes)."""
         text = str(spec)
         if text.upper() in paper.CAMERAS_TABLE_II:
             return cls.preset(text)
+        if text.lower() == "none":
+            return cls.without_distortion()
         if not Path(text).exists():
-            raise CameraError(f"--camera {text!r}: neither a preset ({', '.join(paper.CAMERAS_TABLE_II)}) "
-                              f"nor an existing JSON file")
+            raise CameraError(f"--camera {text!r}: neither a preset ({', '.join(paper.CAMERAS_TABLE_II)}), "
+                              f"'none' nor an existing JSON file")
         return cls.load(text)
 
     # ----------------------------------------------------------------- export

@@ -78,7 +78,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     detect = sub.add_parser("detect", help="find the wire in image files and folders, one CSV row per file")
     detect.add_argument("paths", nargs="+", help="image files and folders (searched recursively)")
-    detect.add_argument("--camera", help="C1|C2|C3|C4 or a camera JSON file (default: each view folder's camera)")
+    detect.add_argument("--camera", help="C1|C2|C3|C4, a camera JSON file, or none: take the images as they are "
+                                         "(already undistorted; any size) (default: each view folder's camera)")
     detect.add_argument("--preset", choices=PRESETS, default=DEFAULT_PRESET,
                         help=f"detector preset (default: {DEFAULT_PRESET})")
     detect.add_argument("--view", choices=paper.VIEWS,
@@ -134,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
                         help="worst images to draw as overlays when their files can be read (default 12; 0: none)")
     report.add_argument("--worst", type=_positive_int, default=10,
                         help="rows per method in each worst-images list (default 10)")
-    report.add_argument("--camera", help="C1|C2|C3|C4 or a camera JSON file for the overlays "
+    report.add_argument("--camera", help="C1|C2|C3|C4, none or a camera JSON file for the overlays "
                                          "(default: each row's camera column, else its view's camera)")
     report.add_argument("--title", help="the report's title")
 
@@ -172,7 +173,7 @@ def build_parser() -> argparse.ArgumentParser:
     learn.add_argument("--batch-size", type=_positive_int, default=4)
     learn.add_argument("--lr-scale", type=_positive_float, default=1.0, help="factor on every step size")
     learn.add_argument("--seed", type=int, default=0)
-    learn.add_argument("--camera", help="C1|C2|C3|C4 or a camera JSON file (default: each view's camera)")
+    learn.add_argument("--camera", help="C1|C2|C3|C4, none or a camera JSON file (default: each view's camera)")
     learn.add_argument("--plot", type=Path, help="loss and validation-rate plot (default OUT with .png; matplotlib)")
     learn.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
     learn.add_argument("--device", default="cpu")
