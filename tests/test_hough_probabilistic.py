@@ -264,6 +264,15 @@ def test_long_walks_equal_opencv():
     assert compared >= 6
 
 
+def test_counts_beyond_16_bits_equal_opencv():
+    """A cell past int16's range: the loop's 16-bit accumulator, which it takes where no cell can
+    leave that range, must give way to 32 bits. A 40,000-pixel row reaches 35,000 votes in one
+    cell before any walk starts."""
+    row = np.full((1, 1, 40_000), 255, np.uint8)
+    row[0, 0, 20_000:20_004] = 0  # a gap the walk must bridge
+    assert _assert_equal_to_opencv(row, threshold=35_000, max_line_gap=5) == 1
+
+
 @pytest.mark.parametrize("kwargs,match", [
     ({"rho": 0.0}, "rho"), ({"rho": float("nan")}, "rho"), ({"theta": -1.0}, "theta"), ({"theta": 7.0}, "theta"),
     ({"threshold": 2.5}, "threshold"), ({"threshold": True}, "threshold"), ({"threshold": -1}, "threshold"),

@@ -128,6 +128,10 @@ struct Walk {
   }
 };
 
+// Vote is the accumulator's cell type: int16_t where no cell can leave its range (see
+// votes_fit_16_bits), which halves the accumulator (5 MB at 4000 x 3000) that every vote reads
+// at a scattered cell, and makes the loop a quarter faster; int32_t otherwise.
+template <typename Vote>
 void replay_image(const uint8_t* edges, int height, int width, const Grid& grid, const Options& options,
                   std::vector<int32_t>& segments) {
   // the mask of edge points not cleared yet is a copy of the map (non-zero: an edge point)
@@ -150,7 +154,7 @@ void replay_image(const uint8_t* edges, int height, int width, const Grid& grid,
     }
   }
   if (points.empty()) return;
-  std::vector<int32_t> votes(static_cast<size_t>(grid.num_angle) * grid.num_rho, 0);
+  std::vector<Vote> votes(static_cast<size_t>(grid.num_angle) * grid.num_rho, 0);
   std::vector<int32_t> cells(grid.num_angle);
   auto on_mask = [&](Point p) -> uint8_t& { return mask[static_cast<size_t>(p.y) * width + p.x]; };
   auto inside = [&](Point p) { return p.x >= 0 && p.x < width && p.y >= 0 && p.y < height; };
@@ -211,6 +215,24 @@ void replay_image(const uint8_t* edges, int height, int width, const Grid& grid,
   }
 }
 
+// Whether every cell's count stays within int16_t. A pixel adds 1 to a cell when it votes and takes
+// 1 out when a kept segment clears it, once each, so a cell's count lies within +-(the pixels that
+// round into it). For angle n those satisfy |x a + y b - rho| <= 1/2 with (a, b) the angle's table
+// entries: where |b| >= |a|, each column holds the y of an interval 1 / |b| long, at most
+// floor(1 / |b|) + 1 of them, and where |a| > |b| each row does. A spare pixel per column or row
+// covers the float32 rounding of the tables.
+bool votes_fit_16_bits(const Grid& grid, int height, int width) {
+  double longest = 0.0;
+  for (int n = 0; n < grid.num_angle; ++n) {
+    const double larger = std::max(std::fabs(static_cast<double>(grid.tab_cos[n])),
+                                   std::fabs(static_cast<double>(grid.tab_sin[n])));
+    if (larger <= 0.0) return false;
+    longest = std::max(longest, 1.0 / larger);
+  }
+  const double per_line = std::floor(longest) + 2.0;
+  return per_line * std::max(height, width) <= static_cast<double>(INT16_MAX);
+}
+
 // (B, H, W) uint8 edge maps -> per image the segments' x1, y1, x2, y2 in a flat list
 std::vector<std::vector<int32_t>> hough_lines_p(const py::buffer& edges, const py::buffer& tab_cos,
                                                 const py::buffer& tab_sin, int num_rho, int threshold,
@@ -238,8 +260,14 @@ std::vector<std::vector<int32_t>> hough_lines_p(const py::buffer& edges, const p
     py::gil_scoped_release release;
     // each image to the next free thread (maps differ in work by 10x and more), with its own mask
     // and accumulator: the images share nothing
+    const bool narrow = votes_fit_16_bits(grid, height, width);
     run_parallel(batch, threads, [&](int64_t b) {
-      replay_image(data + static_cast<size_t>(b) * height * width, height, width, grid, options, found[b]);
+      const uint8_t* map = data + static_cast<size_t>(b) * height * width;
+      if (narrow) {
+        replay_image<int16_t>(map, height, width, grid, options, found[b]);
+      } else {
+        replay_image<int32_t>(map, height, width, grid, options, found[b]);
+      }
     });
   }
   return found;
