@@ -44,7 +44,17 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=24)
     parser.add_argument("--dir", type=Path, default=None, help="keep the frames and results here")
     args = parser.parse_args()
-    folder = args.dir or Path(tempfile.mkdtemp(prefix="wirenet-sequence-"))
+    if args.dir is not None:
+        compare(args, args.dir)
+        print(f"frames and results in {args.dir}")
+        return
+    with tempfile.TemporaryDirectory(prefix="wirenet-sequence-") as folder:
+        compare(args, Path(folder))
+    print("(rendered in a temporary folder, now removed; pass --dir to keep the frames and results)")
+
+
+def compare(args: argparse.Namespace, folder: Path) -> None:
+    """Render the stretch into ``folder``, detect it with and without the prior, print both."""
     truth = render(folder, args.view, args.session, args.seed, args.frames)
     runs = {}
     for name, track in (("prior", True), ("alone", False)):
@@ -66,7 +76,6 @@ def main() -> None:
         print(f"{Path(path).stem:>7} {('-' if x is None else f'{x:.2f}'):>9} {cells[0]:>11} {cells[1]:>12}")
     print(f"right (wire within 2 px, or no wire reported where there is none): with the prior "
           f"{right['prior']}/{len(truth)}, frame by frame {right['alone']}/{len(truth)}  (x: wrong)")
-    print(f"frames and results in {folder}")
 
 
 if __name__ == "__main__":
