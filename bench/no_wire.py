@@ -70,6 +70,12 @@ def main() -> None:
         parser.error(f"--seeds {args.seeds[0]} {args.seeds[1]}: END must be above FIRST")
     if not (math.isfinite(args.column_noise) and args.column_noise >= 0):
         parser.error(f"--column-noise must be a finite standard deviation >= 0, got {args.column_noise}")
+    # every sequence is a session's length: a frame past the shortest would fail inside a worker
+    shortest = min(paper.IMAGES_PER_SESSION.values())
+    bad = [index for index in args.index if not 0 <= index < shortest]
+    if bad:
+        parser.error(f"--index {' '.join(map(str, bad))}: frame numbers run from 0 to {shortest - 1} in every "
+                     f"session (sessions hold {', '.join(map(str, paper.IMAGES_PER_SESSION.values()))} frames)")
     overrides = plumb_overrides(parser, args.plumb)
     jobs = [(seed, view, session, index, args.column_noise, overrides) for seed in range(*args.seeds)
             for view in paper.VIEWS for session in paper.SESSIONS for index in args.index]
