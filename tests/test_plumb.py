@@ -542,6 +542,22 @@ def test_a_line_of_scattered_points_just_over_z_min_is_not_a_wire(seed, view, se
     assert not bool(plumb_line(tensor, camera)["found"][0])
 
 
+@pytest.mark.parametrize("seed, view, session, index", [(849, "LtoR", 1, 800), (714, "RtoR", 2, 760)])
+def test_a_sparse_line_of_votes_must_be_found_by_the_second_look_alone(seed, view, session, index):
+    # twin frames without a wire whose best line of votes (z 8.4-8.5, ridge points in 5.3-5.9 % of
+    # the blocks) the second look confirmed, but does not find on its own; the wires the votes find
+    # on the sixteen fresh twin seeds have 7.5 % or more
+    image, _ = render_frame(view, session, index, seed=seed, with_wire=False)
+    _, encoded = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    tensor = torch.from_numpy(cv2.imdecode(encoded, cv2.IMREAD_GRAYSCALE))[None, None]
+    camera = view_camera(view)
+    before = plumb_line(tensor, camera, params=PlumbParams(support_min=0.05))
+    assert bool(before["found"][0]) and 0.05 <= float(before["support"][0]) < PlumbParams().support_min
+    assert math.isnan(float(before["line_z"][0]))  # the votes' line, confirmed
+    now = plumb_line(tensor, camera)
+    assert not bool(now["found"][0]) and float(now["line_z"][0]) < PlumbParams().line_z_min
+
+
 def test_without_column_noise_nothing_is_taken_off(frames):
     # The twin's frames, and the same wall as above without the sensor's pattern: no pattern is
     # found, so the detector answers as it does without the check, bit for bit.
@@ -838,7 +854,8 @@ def test_a_line_only_one_kernel_takes_needs_the_full_bar():
     assert bool(taken["found"][0]) and 9.0 <= float(taken["line_z"][0]) < PlumbParams().line_z_min
 
 
-UNCONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=None, votes_span_support_max=None)  # the releases before
+UNCONFIRMED_VOTES = PlumbParams(votes_confirm_z_max=None, votes_span_support_max=None,
+                               support_min=0.05)  # the releases before
 
 
 @pytest.mark.parametrize("session, index, seed", [(2, 700, 335), (4, 800, 364), (1, 750, 402)])

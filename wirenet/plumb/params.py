@@ -45,8 +45,10 @@ class PlumbParams:
         z_min: the line's votes must stand this many standard deviations above the rest of the
             frame's vote profile.
         support_min: and the fraction of blocks along the line holding a ridge point must be at least
-            this (the 1,454 wires the votes found on the twins measured had 0.07 or more; lines of
-            scattered noise points just over ``z_min``, 0.037).
+            this; a sparser line is left to the second look, which must then find it on its own
+            (the 1,802 wires the votes find on the sixteen fresh twin seeds have 0.075 or more;
+            lines of scattered noise points just over ``z_min``, 0.037, and the sparse lines the
+            second look confirmed on frames without a wire, 0.053-0.059).
         support_quarter_share: and no quarter of the height may hold more than this share of
             those blocks: a wire spans the frame (fading, perhaps), while the thin gap where two
             ropes nearly touch, the line most often taken for a wire in LtoR, is a ridge over a
@@ -300,7 +302,7 @@ class PlumbParams:
     saturation_snr: float = 6.0
     max_tilt: float = 0.035
     z_min: float = 8.0
-    support_min: float = 0.05
+    support_min: float = 0.065
     support_quarter_share: float = 0.9
     point_concentration: float = 0.8
     refine_halfwidth: float = 1.5
