@@ -13,7 +13,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 
-# Each script with settings small enough for the default suite (7-20 s each on two cores), and a
+# Each script with settings small enough for the default suite (7-25 s each on two cores), and a
 # pattern its output must hold: the line that says what the example shows.
 EXAMPLES = {
     # every op's line: GaussianBlur, filter2D, Canny, undistort and HoughLinesP, each at 0
@@ -49,4 +49,3 @@ def test_the_example_runs_and_leaves_nothing_behind(script, tmp_path):
     # inductor writes its precompiled headers under TMPDIR whatever its cache dir says: torch's, not the script's
     assert [p.name for p in scratch.iterdir() if not p.name.startswith("torchinductor_")] == []
     assert sorted(p.name for p in tmp_path.iterdir()) == ["tmp"]  # nothing written where it was run
-

@@ -130,7 +130,7 @@ struct Walk {
 
 // Vote is the accumulator's cell type: int16_t where no cell can leave its range (see
 // votes_fit_16_bits), which halves the accumulator (5 MB at 4000 x 3000) that every vote reads
-// at a scattered cell, and makes the loop a quarter faster; int32_t otherwise.
+// at a scattered cell: 10-20 % less time on LtoR FCH maps, one thread (docs/speed.md); int32_t otherwise.
 template <typename Vote>
 void replay_image(const uint8_t* edges, int height, int width, const Grid& grid, const Options& options,
                   std::vector<int32_t>& segments) {
