@@ -7,6 +7,7 @@ import math
 import cv2
 import numpy as np
 import pytest
+import skimage.data
 import torch
 from hypothesis import example, given, settings
 from hypothesis import strategies as st
@@ -247,6 +248,58 @@ def test_a_stronger_short_streak_does_not_hide_a_faint_wire(seed):
     image[:150, 200] -= 30.0
     plain = line_sum_look(row_blocks(torch.from_numpy(image).float()[None, None]), height=600)
     assert bool(plain["found"][0]) and abs(float(plain["x"][0]) - float(look["x"][0])) < 1e-3
+
+
+LAPLACE_LOOK = PlumbParams(line_kernel="laplace")
+CLIPPED_LOOK = PlumbParams(line_kernel="laplace", line_clip=1.5)
+
+
+def _photograph_grain_wall(seed: int, amplitude: float, x: float) -> torch.Tensor:
+    """The cameraman photograph's grain (the picture less its structure coarser than 4 px) at half
+    its contrast as a 512 x 512 wall around 100, 2 grey levels of noise, and a wire of
+    ``amplitude`` grey levels x pixels at ``x`` (``amplitude`` 0: none)."""
+    photo = skimage.data.camera().astype(np.float64)
+    grain = photo - cv2.GaussianBlur(photo, (0, 0), 4)
+    line = np.exp(-0.5 * ((np.arange(512) - x) / 0.6) ** 2)
+    image = 100 + 0.5 * grain + np.random.default_rng(seed).normal(0, 2, (512, 512)) + amplitude * line / line.sum()
+    return torch.from_numpy(np.clip(np.rint(image), 0, 255).astype(np.uint8))[None, None]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_clipped_line_sum_finds_a_wire_in_a_photographs_grain(seed):
+    """The grain's second differences are heavy-tailed: a few strong ones along a line swing its
+    plain sum, and the look's spread with them. Clipped at 1.5 robust deviations, the sum of the
+    Laplacian's response is a robust estimate of the line's mean: the wire (8 grey levels x pixels)
+    stands at z 17-24 where the plain sum reads 7-12 (measured), and without the wire the clipped
+    look takes no line (its best z 3-12)."""
+    x = 200.3 + 60 * seed
+    blocks = row_blocks(_photograph_grain_wall(seed, 8.0, x))
+    plain = line_sum_look(blocks, height=512, params=LAPLACE_LOOK)
+    clipped = line_sum_look(blocks, height=512, params=CLIPPED_LOOK)
+    assert not bool(plain["found"][0])
+    assert bool(clipped["found"][0]) and abs(float(clipped["x"][0]) - x) < 0.3
+    assert float(clipped["z"][0]) > 1.5 * float(plain["z"][0])
+    bare = line_sum_look(row_blocks(_photograph_grain_wall(seed, 0.0, x)), height=512, params=CLIPPED_LOOK)
+    assert not bool(bare["found"][0]) and float(bare["z"][0]) < PlumbParams().line_z_min
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_clipping_costs_a_wire_in_white_noise_little(seed):
+    """In Gaussian noise the clipped sum loses a few per cent of the z (measured: 0.97-0.98 of
+    the plain sum's) and places the line where the plain sum does."""
+    blocks = row_blocks(faint_line(4.0, seed=seed))
+    plain = line_sum_look(blocks, height=600, params=LAPLACE_LOOK)
+    clipped = line_sum_look(blocks, height=600, params=CLIPPED_LOOK)
+    assert bool(plain["found"][0]) and bool(clipped["found"][0])
+    assert 0.9 < float(clipped["z"][0]) / float(plain["z"][0]) < 1.0
+    assert abs(float(clipped["x"][0]) - float(plain["x"][0])) < 0.02
+
+
+def test_line_clip_is_checked():
+    for bad in (0, -1.5, float("nan"), float("inf"), True, "1.5"):
+        with pytest.raises(ValueError, match="line_clip"):
+            PlumbParams(line_clip=bad)
+    assert PlumbParams(line_clip=None).line_clip is None
 
 
 TURNING = PlumbParams(line_sign_changes=1)

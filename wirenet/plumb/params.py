@@ -124,6 +124,15 @@ class PlumbParams:
         line_tolerance: the second look's ridge response forgives flank differences and steps up
             to this many robust standard deviations of the row's pixel-to-pixel steps (the votes'
             response forgives none, so that faint ridges in noise give no points at all).
+        line_clip: the Laplacian's look of the second look clips its response at this many
+            robust standard deviations of the frame's centre term ``L`` before summing it along
+            the lines: the sum of clipped values is a Huber-type estimate of the line's mean
+            response, which a few blocks of strong grain cannot swing as they swing a plain sum
+            (a wire on the cameraman photograph's grain went from z 4.8 to 18.0; in
+            white noise it keeps 0.97 of it). The blurred kernel's look is not clipped: its rules
+            on the line's side lobes and narrowness were measured on plain sums, and clipped
+            they lost strong twin wires. ``None`` (the default): not clipped (docs/detector.md,
+            "Clipping the second look's response").
         line_quarter_share: and no quarter of the height may hold more than this share of the
             line's sum, and at most one quarter may be against it: a wire answers along the height
             (fading, perhaps), a crack, a cable's end or a glare streak over part of it. Measured on
@@ -312,6 +321,7 @@ class PlumbParams:
     window_support_min: float = 0.03
     line_z_min: float | None = 14.0
     line_tolerance: float = 3.0
+    line_clip: float | None = None
     line_kernel: str = "both"
     line_narrowness: float = 0.3
     line_quarter_share: float = 0.8
@@ -350,7 +360,7 @@ class PlumbParams:
                              f"got {self.line_kernel!r}")
         if not 0 <= self.line_narrowness <= 1:
             raise ValueError(f"line_narrowness must be a share between 0 and 1, got {self.line_narrowness!r}")
-        for name in ("line_flank_ratio", "line_shoulder_ratio"):
+        for name in ("line_flank_ratio", "line_shoulder_ratio", "line_clip"):
             _check_positive_or_none(name, getattr(self, name), "number")
         if self.line_side_lobe is not None and not -1 <= self.line_side_lobe <= 1:
             raise ValueError(f"line_side_lobe must be a share between -1 and 1 or None, got {self.line_side_lobe!r}")

@@ -363,9 +363,9 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
     isolation = _isolation(width, params)
     grid, rows_v = (torch.as_tensor(a, device=device) for a in _rectifying_grid(camera, height, width, block))
 
-    def rectified_response(kernel: str) -> tuple[torch.Tensor, torch.Tensor]:
+    def rectified_response(kernel: str, clipped: bool = False) -> tuple[torch.Tensor, torch.Tensor]:
         """The signed response in units of the frame's noise in the kernel's centre term ``L``,
-        rectified; and that noise."""
+        rectified (``clipped``: at ``params.line_clip`` of that noise); and that noise."""
         steps = (y[..., 1:] - y[..., :-1]).abs().flatten(1)
         step_noise = 1.4826 * _row_median(steps)
         response = _ridge_response(y, params, tolerance=params.line_tolerance * step_noise, signed=True,
@@ -374,12 +374,19 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
         reach = max(taps)
         centre = sum(w * y[:, 0, :, reach + o:y.shape[-1] - reach + o] for o, w in taps.items())
         noise = 1.4826 * _row_median(centre.abs().flatten(1)).clamp_min(1e-3)
+        if clipped:  # a robust sum along each line: a few blocks of strong grain cannot make or hide one
+            bound = (params.line_clip * noise).view(-1, 1, 1, 1)
+            response = torch.clamp(response, min=-bound, max=bound)
         rectified = torch.nn.functional.grid_sample(response / noise[:, None, None, None],
                                                     grid.expand(batch, -1, -1, -1), mode="bilinear",
                                                     padding_mode="zeros", align_corners=True)[:, 0]
         return rectified, noise
 
-    rectified, noise = (like["rectified"], like["noise"]) if like is not None else rectified_response(params.line_kernel)
+    # The Laplacian's sums along the lines clipped (docs/detector.md, "Clipping the second look's
+    # response"); the blurred kernel's rules (side lobes, narrowness) were measured on plain sums.
+    clipped = params.line_clip is not None and params.line_kernel == "laplace"
+    rectified, noise = ((like["rectified"], like["noise"]) if like is not None
+                        else rectified_response(params.line_kernel, clipped))
     y_mid = (height - 1) / 2
     # the sign may change at a border between eighths of the height: sums by eighth where it may
     lines = _line_sums(rectified, rows_v, y_mid=y_mid, max_tilt=params.max_tilt,
@@ -460,8 +467,8 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
         # lines that reach the bar (a few per frame), each summed along its rows directly.
         reaching = along_all & peak & (z_all >= (bar if narrow_from is None else bar.clamp_max(narrow_from)))
         if bool(reaching.any()):
-            narrow, narrow_noise = ((laplace["rectified"], laplace["noise"]) if laplace is not None
-                                    else rectified_response("laplace"))
+            narrow, narrow_noise = ((laplace["rectified"], laplace["noise"])
+                                    if laplace is not None and not laplace["clipped"] else rectified_response("laplace"))
             b, x0 = torch.nonzero(reaching, as_tuple=True)
             row_band = _line_geometry(rows_v, y_mid=y_mid, max_tilt=params.max_tilt).band
             row_sign = signs[b[:, None], row_band[None, :], x0[:, None]]  # (N, R): each band in the line's sign
@@ -487,7 +494,7 @@ def _look_lines(y: torch.Tensor, height: int, camera: CameraModel | None, params
                                            params.line_shoulder_ratio)
     return {"y": y, "height": height, "camera": camera, "block": block, "kernel": params.line_kernel, "z_all": z_all,
             "passing": along_all & peak, "peak": peak, "bar": bar, "best_tilt": best_tilt, "changed": changed, "signs": signs, "lines": lines, "scores": scores,
-            "strength": strength, "noise": noise, "rectified": rectified, "edge": edge, "side_lobe": side_lobe,
+            "strength": strength, "noise": noise, "rectified": rectified, "clipped": clipped, "edge": edge, "side_lobe": side_lobe,
             "top_share": top_share, "in_mean": in_mean}
 
 
